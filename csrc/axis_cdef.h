@@ -1,0 +1,33 @@
+/* servo-rt C core: one axis tick = queue evaluation + feed-forward + PID. */
+
+#define SRT_REF_LOAD   0   /* PID compares the measurement with the load reference theta2 */
+#define SRT_REF_MOTOR  1   /* ... with theta1_ref = theta2 + r2*theta2'' + r1*theta2' (flexible model) */
+
+typedef struct srt_axis {
+    srt_queue queue;
+    srt_pid pid;
+    srt_ff ff;
+    int32_t ff_enabled;     /* 0/1 */
+    int32_t ref_mode;       /* SRT_REF_LOAD or SRT_REF_MOTOR */
+    uint64_t ticks;
+} srt_axis;
+
+typedef struct srt_tick_out {
+    srt_state ref;          /* reference (load) state at t */
+    double q_cmp;           /* position the PID compares with, rad */
+    double error;           /* q_cmp - measured, rad */
+    double tau_ff;          /* N*m */
+    double tau_p, tau_i, tau_d;  /* N*m */
+    double tau;             /* N*m, saturated total command */
+    int32_t status;         /* result of the queue evaluation (SRT_OK, SRT_HOLD, ...) */
+    int32_t saturated;      /* 1 if tau was clipped */
+    uint32_t depth;         /* segments still queued */
+} srt_tick_out;
+
+int srt_axis_init(srt_axis *ax, const srt_pid_params *pid, const srt_ff *ff, int32_t ff_enabled,
+                  int32_t ref_mode, double t, const srt_state *initial);
+/* One control cycle at time t (s) with the measured position (rad). */
+int srt_axis_tick(srt_axis *ax, double t, double measured, srt_tick_out *out);
+/* Benchmark helper: n ticks at period dt measured inside C (CLOCK_MONOTONIC);
+ * the measurement is fed back as the reference position. Writes ns per tick. */
+int srt_axis_bench(srt_axis *ax, double t0, double dt, uint64_t n, double *ns_per_tick);

@@ -1,0 +1,1 @@
+"""servo-rt: real-time servo-loop runtime for flexible-joint robots."""
