@@ -59,5 +59,9 @@ if __name__ == "__main__":
     dest = HERE.parent / "src" / "servo_rt"
     so = Path(out)
     target = dest / so.name
-    target.write_bytes(so.read_bytes())
+    # write beside and rename: processes that have the old module mapped keep their copy
+    tmp = target.with_suffix(".tmp")
+    tmp.write_bytes(so.read_bytes())
+    tmp.chmod(0o755)
+    tmp.replace(target)
     print(f"built {target}", file=sys.stderr)

@@ -159,17 +159,20 @@ int srt_queue_eval(srt_queue *q, double t, srt_state *out)
         }
         end_state(seg, &q->hold);
         q->t_end = t1;
+        q->hold_T = seg->T;
         ++head;
         ++q->popped;
     }
     store_rel(&q->head, head);
-    const int moving = q->hold.v != 0.0 || q->hold.a != 0.0;
+    const double T = q->hold_T;
+    const double drift = fabs(q->hold.v) * T + 0.5 * fabs(q->hold.a) * T * T;
+    const int moving = drift > 1e-9 * fmax(1.0, fabs(q->hold.q));
     if (t == q->t_end && q->popped) {
         *out = q->hold;                      /* exactly at the end: the end state itself */
     } else {
         *out = q->hold;
         at_rest(out);
     }
-    /* report starvation for an end reached while moving (|v| above round-off) */
-    return (moving && fabs(q->hold.v) > 1e-12 * fmax(1.0, fabs(q->hold.q))) ? SRT_STARVED : SRT_HOLD;
+    /* starvation: the end was reached while moving (above round-off) */
+    return moving ? SRT_STARVED : SRT_HOLD;
 }

@@ -28,6 +28,7 @@ typedef struct srt_queue {
     uint32_t tail;          /* next slot to write; written by the producer only */
     srt_state hold;         /* end state of the last segment consumed (or the initial state) */
     double t_end;           /* time at which `hold` was reached, s */
+    double hold_T;          /* duration of the segment that ended in `hold`, s (0: none) */
     double tail_t_end;      /* end time of the last pushed segment, s (producer side) */
     srt_state tail_state;   /* end state of the last pushed segment (producer side) */
     uint64_t popped;        /* segments consumed so far */
@@ -48,7 +49,9 @@ int srt_queue_init(srt_queue *q, double t, const srt_state *initial);
  * from that end position by more than 1e-9 (relative). */
 int srt_queue_push(srt_queue *q, const srt_segment *seg);
 /* Reference state at time t (non-decreasing between calls). Segments that end
- * at or before t are consumed. Returns SRT_OK, SRT_HOLD, SRT_STARVED or SRT_WAITING. */
+ * at or before t are consumed. Returns SRT_OK, SRT_HOLD, SRT_STARVED or SRT_WAITING.
+ * STARVED: the queue ran dry while the end state still moved, i.e.
+ * |v|*T + |a|*T^2/2 > 1e-9 * max(1, |q|) with T the last segment's duration. */
 int srt_queue_eval(srt_queue *q, double t, srt_state *out);
 /* Number of segments waiting (producer or consumer side). */
 uint32_t srt_queue_depth(const srt_queue *q);
