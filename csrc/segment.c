@@ -160,13 +160,16 @@ int srt_queue_eval(srt_queue *q, double t, srt_state *out)
         end_state(seg, &q->hold);
         q->t_end = t1;
         q->hold_T = seg->T;
+        double scale = 0.0;
+        for (int k = 0; k <= seg->degree; ++k) scale = fmax(scale, fabs(seg->c[k]));
+        q->hold_scale = scale;
         ++head;
         ++q->popped;
     }
     store_rel(&q->head, head);
     const double T = q->hold_T;
     const double drift = fabs(q->hold.v) * T + 0.5 * fabs(q->hold.a) * T * T;
-    const int moving = drift > 1e-9 * fmax(1.0, fabs(q->hold.q));
+    const int moving = drift > 1e-9 * fmax(fmax(1.0, fabs(q->hold.q)), q->hold_scale);
     if (t == q->t_end && q->popped) {
         *out = q->hold;                      /* exactly at the end: the end state itself */
     } else {

@@ -29,6 +29,7 @@ typedef struct srt_queue {
     srt_state hold;         /* end state of the last segment consumed (or the initial state) */
     double t_end;           /* time at which `hold` was reached, s */
     double hold_T;          /* duration of the segment that ended in `hold`, s (0: none) */
+    double hold_scale;      /* max |c_k| of that segment, rad: the round-off scale of `hold` */
     double tail_t_end;      /* end time of the last pushed segment, s (producer side) */
     srt_state tail_state;   /* end state of the last pushed segment (producer side) */
     uint64_t popped;        /* segments consumed so far */
@@ -51,7 +52,8 @@ int srt_queue_push(srt_queue *q, const srt_segment *seg);
 /* Reference state at time t (non-decreasing between calls). Segments that end
  * at or before t are consumed. Returns SRT_OK, SRT_HOLD, SRT_STARVED or SRT_WAITING.
  * STARVED: the queue ran dry while the end state still moved, i.e.
- * |v|*T + |a|*T^2/2 > 1e-9 * max(1, |q|) with T the last segment's duration. */
+ * |v|*T + |a|*T^2/2 > 1e-9 * max(1, |q|, max_k |c_k|) with T and c of the last segment
+ * (the end state is computed from c, so round-off is relative to the largest c_k). */
 int srt_queue_eval(srt_queue *q, double t, srt_state *out);
 /* Number of segments waiting (producer or consumer side). */
 uint32_t srt_queue_depth(const srt_queue *q);

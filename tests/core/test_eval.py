@@ -29,8 +29,19 @@ def random_tables(draw):  # noqa: ANN001, ANN201
     return SegmentTable(data)
 
 
-def assert_rel(a: np.ndarray, b: np.ndarray, rtol: float) -> None:
-    scale = np.maximum(np.abs(b).max(axis=0), 1e-300)
+def coef_scale(table: SegmentTable) -> np.ndarray:
+    """Round-off scale of q..snap: max over segments of sum_k |c_k| k!/(k-n)! / T^n."""
+    k = np.arange(10)
+    out = np.zeros(5)
+    for n in range(5):
+        fall = np.array([np.prod(np.arange(kk - n + 1, kk + 1)) if kk >= n else 0 for kk in k])
+        out[n] = (np.abs(table.coef) @ fall / table.T**n).max()
+    return out
+
+
+def assert_rel(a: np.ndarray, b: np.ndarray, rtol: float, table: SegmentTable) -> None:
+    """Agreement to rtol relative to each column's magnitude (values and their round-off scale)."""
+    scale = np.maximum(np.maximum(np.abs(b).max(axis=0), coef_scale(table)[: b.shape[1]]), 1e-300)
     err = np.abs(a - b).max(axis=0) / scale
     assert np.all(err <= rtol), err
 
@@ -40,7 +51,7 @@ def test_c_sample_equals_python_reference(table: SegmentTable, seed: int) -> Non
     rng = np.random.default_rng(seed)
     t = rng.uniform(table.t_start, table.t_end, 200)
     t = np.concatenate([t, table.t0, [table.t_end, table.t_end + 1.0]])
-    assert_rel(sample(table, t), table.evaluate(t), 1e-12)
+    assert_rel(sample(table, t), table.evaluate(t), 1e-12, table)
 
 
 @given(streams(min_size=2, max_size=8))
@@ -52,13 +63,13 @@ def test_axis_tick_walks_segments_without_gap(wps: list[Waypoint]) -> None:
     t.sort()
     ref = table.evaluate(t)
     got = np.array([ax.tick(float(ti), 0.0).ref for ti in t])
-    assert_rel(got, ref, 1e-12)
+    assert_rel(got, ref, 1e-12, table)
     res = ax.tick(table.t_end + 0.01, 0.0)
-    assert res.ref[0] == pytest.approx(table.end_state()[0], rel=1e-12, abs=1e-12)
+    assert abs(res.ref[0] - table.end_state()[0]) <= 1e-12 * coef_scale(table)[0]
     assert res.ref[1:] == (0.0, 0.0, 0.0, 0.0) and res.depth == 0
     end = table.end_state()
     drift = abs(end[1]) * table.T[-1] + abs(end[2]) * table.T[-1] ** 2 / 2
-    if drift > 1e-6 * max(1.0, abs(end[0])):
+    if drift > 1e-6 * max(1.0, abs(end[0]), np.abs(table.coef[-1]).max()):
         assert res.status == "starved"
     elif wps[-1].singular:  # at rest by rule
         assert res.status == "hold"

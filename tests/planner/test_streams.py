@@ -36,6 +36,8 @@ def test_q_v_a_j_continuous_at_every_knot(wps: list[Waypoint]) -> None:
     table = plan_septic(wps)
     assert len(table) == len(wps) - 1
     assert table.t_end == pytest.approx(sum(w.T for w in wps[:-1]))
+    # knots chain exactly: each segment starts where the previous one ends, to the bit
+    assert np.array_equal(table.t0[1:], table.t0[:-1] + table.T[:-1])
     if len(table) > 1:
         assert knot_jumps(table).max() <= 1e-9
     # every waypoint's position is passed through, and regular ones' v, a, j

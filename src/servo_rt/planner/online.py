@@ -139,7 +139,8 @@ class OnlinePlanner:
         rows = self._rows(2)
         rows[0] = (self._t, T1, c1, 6, self._index)
         rows[1] = (self._t + T1, T2, c2, 5, self._index + 1)
-        self._t += T1 + T2
+        # chain start times exactly as the C queue does (t1 = t0 + T), so knots agree to the bit
+        self._t = (self._t + T1) + T2
         self._advance(p3, s3, 2)
         return rows
 
@@ -156,7 +157,8 @@ class OnlinePlanner:
         rows = self._rows(2)
         rows[0] = (self._t, T1, c1, 5, self._index)
         rows[1] = (self._t + T1, T2, c2, 3, self._index + 1)
-        self._t += T1 + T2
+        # chain start times exactly as the C queue does (t1 = t0 + T), so knots agree to the bit
+        self._t = (self._t + T1) + T2
         self._advance(p3, s3, 2)
         return rows
 

@@ -142,7 +142,7 @@ class SegmentTable:
         seg = d[idx]
         x = (t - seg["t0"]) / seg["T"]
         after = t > self.t_end
-        x = np.where(after, 1.0, x)
+        x = np.where(t >= self.t_end, 1.0, x)  # at and after the end: the end state
         k = np.arange(NCOEF)
         out = np.empty((t.size, order + 1))
         for n in range(order + 1):
