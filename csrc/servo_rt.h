@@ -12,5 +12,6 @@
 #include "axis_cdef.h"
 #include "plant_cdef.h"
 #include "rtloop_cdef.h"
+#include "sim_cdef.h"
 
 #endif

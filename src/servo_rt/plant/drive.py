@@ -1,0 +1,56 @@
+"""Adapter of the C plant models to the simulated drive (servo_rt.drive.plant_port.PlantPort).
+
+``servo-rt plant --config plant.toml`` with ``[plant] model = "hd_arm"`` (or "two_mass",
+"spong") and the model's parameters in the same table (plus ``substeps``).  For the HD
+arm the gear ratio N and the encoder resolution default to the drive's own objects
+(0x6091 gear ratio, 0x608F encoder counts); giving them in [plant] with different values
+is an error, since the drive would then scale positions wrongly.
+"""
+from __future__ import annotations
+
+from typing import Any
+
+from servo_rt.drive.plant_port import Measurements
+from servo_rt.errors import InputError
+from servo_rt.plant.config import params_from_mapping
+from servo_rt.plant.model import Plant
+from servo_rt.plant.params import HdArmParams
+
+
+class PlantDrivePort:
+    """PlantPort over a :class:`Plant` (one control period per step, torque held)."""
+
+    def __init__(self, plant: Plant) -> None:
+        self.plant = plant
+
+    def reset(self) -> Measurements:
+        self.plant.set_state([0.0, 0.0, 0.0, 0.0], 0.0)
+        self.plant.cdata.tau = 0.0
+        return self.measure()
+
+    def step(self, torque_Nm: float, dt: float) -> Measurements:
+        self.plant.step(torque_Nm, dt)
+        return self.measure()
+
+    def measure(self) -> Measurements:
+        m = self.plant.measure()
+        tip = m.tip_acc if isinstance(self.plant.params, HdArmParams) else 0.0
+        return Measurements(m.motor_q, m.motor_v, float(self.plant.cdata.tau), m.link_q, tip)
+
+
+def drive_port(model: str, params: dict[str, Any], cfg: Any) -> PlantDrivePort:
+    values = dict(params)
+    substeps = values.pop("substeps", 4)
+    if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
+        raise InputError(f"plant.substeps: must be an integer >= 1, got {substeps!r}")
+    if model == "hd_arm":
+        ratio = float(cfg.gear_motor_revs) / float(cfg.gear_shaft_revs)
+        counts = float(cfg.encoder_counts)
+        for key, drive_value, obj in (("N", ratio, "drive.gear_motor_revs/gear_shaft_revs"),
+                                      ("enc_counts", counts, "drive.encoder_counts")):
+            if key in values and float(values[key]) != drive_value:
+                raise InputError(f"plant.{key} = {values[key]} disagrees with {obj} = "
+                                 f"{drive_value:g}; leave plant.{key} out to use the drive's")
+            values[key] = drive_value
+    p = params_from_mapping(model, values, "plant.toml [plant]")
+    return PlantDrivePort(Plant(p, substeps))
