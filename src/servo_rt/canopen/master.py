@@ -1,0 +1,388 @@
+"""CANopen master subset for servo-rt.
+
+Two phases on one python-can bus:
+
+* **configuration** (after :meth:`Master.open`): a ``can.Notifier`` thread feeds received
+  frames to the dispatcher; SDO (expedited and segmented) goes through the ``canopen``
+  library's SDO client with our EDS; NMT, heartbeat and EMCY are ours.
+* **cyclic** (:meth:`Master.start_cyclic`): the notifier is stopped and the loop thread reads
+  the bus itself in :meth:`CyclicExchange.wait` -- no thread switch, no canopen callback in
+  the cyclic path (``bench/test_can_roundtrip.py`` measures why). SYNC and RPDO frames are
+  pre-built ``can.Message`` objects refilled with ``struct.pack_into``. Frames that are not
+  TPDOs are dispatched as in the configuration phase, so SDO keeps working from another
+  thread.
+"""
+from __future__ import annotations
+
+import math
+import struct
+import threading
+import time
+from dataclasses import dataclass
+from importlib.resources import files
+
+import can
+import canopen
+
+from servo_rt.bus.load import BusLoad, CyclicFrame, check_bus_load
+from servo_rt.canopen import frames as f
+from servo_rt.canopen.consumers import EmcyConsumer, HeartbeatConsumer
+from servo_rt.canopen.od import STRUCT_FORMAT, DataType
+from servo_rt.canopen.pdo import COB_ID_INVALID, mapping_entry, pdo_cob_id
+from servo_rt.cia402 import objects as o
+
+EDS_PATH = str(files("servo_rt.data") / "servo_rt_drive.eds")
+
+# Objects the master knows how to map, their type and the Feedback attribute they fill.
+MAPPABLE: dict[tuple[int, int], tuple[DataType, str]] = {
+    (o.STATUSWORD, 0): (DataType.UNSIGNED16, "statusword"),
+    (o.POSITION_ACTUAL, 0): (DataType.INTEGER32, "position"),
+    (o.VELOCITY_ACTUAL, 0): (DataType.INTEGER32, "velocity"),
+    (o.TORQUE_ACTUAL, 0): (DataType.INTEGER16, "torque"),
+    (o.LINK_STATE, 1): (DataType.REAL32, "link_q"),
+    (o.LINK_STATE, 2): (DataType.REAL32, "link_acc"),
+    (o.ERROR_CODE, 0): (DataType.UNSIGNED16, "error_code"),
+    (o.MODES_DISPLAY, 0): (DataType.INTEGER8, "mode"),
+    (o.CONTROLWORD, 0): (DataType.UNSIGNED16, "controlword"),
+    (o.TARGET_TORQUE, 0): (DataType.INTEGER16, "target_torque"),
+    (o.TARGET_POSITION, 0): (DataType.INTEGER32, "target_position"),
+    (o.TORQUE_OFFSET, 0): (DataType.INTEGER16, "torque_offset"),
+    (o.MODES_OF_OPERATION, 0): (DataType.INTEGER8, "mode_command"),
+}
+
+
+@dataclass(frozen=True)
+class PdoSpec:
+    objects: tuple[tuple[int, int], ...]
+    every: int = 1           # TPDO transmission type 1..240 (every n-th SYNC); RPDO: 1
+
+    @property
+    def size(self) -> int:
+        return struct.calcsize("<" + "".join(STRUCT_FORMAT[MAPPABLE[x][0]] for x in self.objects))
+
+
+@dataclass(frozen=True)
+class PdoPlan:
+    """The cyclic traffic of one drive: its TPDOs and RPDOs (1-based PDO numbers by position)."""
+    tpdos: tuple[PdoSpec, ...]
+    rpdos: tuple[PdoSpec, ...]
+
+    def frames(self, sync_counter: bool) -> list[CyclicFrame]:
+        out = [CyclicFrame("SYNC", 1 if sync_counter else 0)]
+        out += [CyclicFrame(f"TPDO{i}", p.size, p.every) for i, p in enumerate(self.tpdos, 1)]
+        out += [CyclicFrame(f"RPDO{i}", p.size, p.every) for i, p in enumerate(self.rpdos, 1)]
+        return out
+
+
+def default_plan(mode: int = o.Mode.CST, link_every: int = 1) -> PdoPlan:
+    """The drive's default mapping: TPDO1 statusword + position, TPDO2 velocity + torque,
+    TPDO3 link position + tip acceleration (every ``link_every`` SYNCs, 0: not sent);
+    RPDO1 controlword + target torque (CST) or RPDO1 controlword + torque offset and
+    RPDO2 target position (CSP)."""
+    tpdos: list[PdoSpec] = [PdoSpec(((o.STATUSWORD, 0), (o.POSITION_ACTUAL, 0))),
+             PdoSpec(((o.VELOCITY_ACTUAL, 0), (o.TORQUE_ACTUAL, 0)))]
+    if link_every:
+        tpdos.append(PdoSpec(((o.LINK_STATE, 1), (o.LINK_STATE, 2)), link_every))
+    if mode == o.Mode.CSP:
+        rpdos = [PdoSpec(((o.CONTROLWORD, 0), (o.TORQUE_OFFSET, 0))),
+                 PdoSpec(((o.TARGET_POSITION, 0),))]
+    else:
+        rpdos = [PdoSpec(((o.CONTROLWORD, 0), (o.TARGET_TORQUE, 0)))]
+    return PdoPlan(tuple(tpdos), tuple(rpdos))
+
+
+@dataclass
+class Feedback:
+    """Latest TPDO values of one drive, updated in place (CiA 402 units: counts, per mille)."""
+    statusword: int = 0
+    position: int = 0            # counts, motor side
+    velocity: int = 0            # counts/s, motor side
+    torque: int = 0              # per mille of rated torque
+    link_q: float = math.nan     # rad, link side
+    link_acc: float = math.nan   # m/s^2, link tip
+    error_code: int = 0
+    mode: int = 0
+    received: int = 0            # bit i: TPDO i+1 arrived since the last SYNC
+    stamp: float = 0.0           # receive time of the last TPDO (monotonic s)
+
+
+@dataclass
+class ExchangeStats:
+    cycles: int = 0
+    complete: int = 0            # cycles in which every expected TPDO arrived
+    incomplete: int = 0
+    late_tpdos: int = 0          # TPDOs that arrived after their cycle was over
+    other_frames: int = 0
+
+
+class CyclicExchange:
+    """SYNC -> TPDOs -> RPDO for one drive, without the canopen library in the path."""
+
+    def __init__(self, master: Master, plan: PdoPlan, sync_overflow: int = 0) -> None:
+        self.master = master
+        self.bus = master.bus
+        node = master.node_id
+        self.feedback = Feedback()
+        self.stats = ExchangeStats()
+        # SYNC frames, one per counter value.
+        if sync_overflow >= 2:
+            self._syncs = [can.Message(arbitration_id=f.COB_SYNC, data=f.encode_sync(c),
+                                       is_extended_id=False) for c in range(1, sync_overflow + 1)]
+        else:
+            self._syncs = [can.Message(arbitration_id=f.COB_SYNC, data=b"", is_extended_id=False)]
+        self._sync_i = 0
+        self._tpdo: dict[int, tuple[int, struct.Struct, tuple[str, ...]]] = {}
+        self._expected = 0
+        self._every = []
+        for i, spec in enumerate(plan.tpdos):
+            fmt = "<" + "".join(STRUCT_FORMAT[MAPPABLE[x][0]] for x in spec.objects)
+            names = tuple(MAPPABLE[x][1] for x in spec.objects)
+            self._tpdo[pdo_cob_id("tpdo", i + 1, node)] = (1 << i, struct.Struct(fmt), names)
+            self._every.append(spec.every)
+        self._rpdo_msgs: list[can.Message] = []
+        self._rpdo_structs: list[struct.Struct] = []
+        for i, spec in enumerate(plan.rpdos):
+            st = struct.Struct("<" + "".join(STRUCT_FORMAT[MAPPABLE[x][0]] for x in spec.objects))
+            self._rpdo_structs.append(st)
+            self._rpdo_msgs.append(can.Message(arbitration_id=pdo_cob_id("rpdo", i + 1, node),
+                                               data=bytearray(st.size), is_extended_id=False))
+        self._k = 0
+
+    def send_sync(self) -> None:
+        """Start a cycle: TPDOs still queued from the last one are read first (and counted
+        late), then the SYNC goes out."""
+        self._drain()
+        fb = self.feedback
+        fb.received = 0
+        self._expected = sum(1 << i for i, n in enumerate(self._every) if self._k % n == 0)
+        self._k += 1
+        msg = self._syncs[self._sync_i]
+        self._sync_i = (self._sync_i + 1) % len(self._syncs)
+        self.bus.send(msg)
+
+    def _recv(self, timeout: float) -> can.Message | None:
+        try:
+            return self.bus.recv(timeout)
+        except can.CanOperationError:       # undecodable frame: counted and dropped
+            self.master.dropped += 1
+            return None
+
+    def _drain(self) -> None:
+        recv = self._recv
+        while True:
+            msg = recv(0.0)
+            if msg is None:
+                return
+            if msg.arbitration_id in self._tpdo:
+                self.stats.late_tpdos += 1
+                self._take(msg)
+            else:
+                self.stats.other_frames += 1
+                self.master.dispatch(msg)
+
+    def _take(self, msg: can.Message) -> None:
+        bit, st, names = self._tpdo[msg.arbitration_id]
+        data = msg.data
+        if len(data) < st.size:
+            self.master.dropped += 1
+            return
+        fb = self.feedback
+        for name, value in zip(names, st.unpack_from(data)):
+            setattr(fb, name, value)
+        fb.received |= bit
+        fb.stamp = msg.timestamp
+
+    def wait(self, deadline: float) -> bool:
+        """Read frames until every TPDO of this cycle arrived or ``deadline`` (time.monotonic
+        s) passed. True if complete; else :attr:`feedback` holds older values for the rest."""
+        recv, tpdo, fb = self._recv, self._tpdo, self.feedback
+        clock = time.monotonic
+        self.stats.cycles += 1
+        while fb.received & self._expected != self._expected:
+            remaining = deadline - clock()
+            if remaining <= 0:
+                self.stats.incomplete += 1
+                return False
+            msg = recv(remaining)
+            if msg is None:
+                continue
+            if msg.arbitration_id in tpdo:
+                self._take(msg)
+            else:
+                self.stats.other_frames += 1
+                self.master.dispatch(msg)
+        self.stats.complete += 1
+        return True
+
+    def send_rpdo(self, number: int, *values: int) -> None:
+        """RPDO ``number`` (1-based) with the values of its mapping, in order."""
+        msg = self._rpdo_msgs[number - 1]
+        self._rpdo_structs[number - 1].pack_into(msg.data, 0, *values)
+        self.bus.send(msg)
+
+
+class MasterError(RuntimeError):
+    pass
+
+
+class Master:
+    """CANopen master for one drive (node) on a python-can bus."""
+
+    def __init__(self, bus: can.BusABC, node_id: int, eds: str = EDS_PATH,
+                 heartbeat_timeout: float = 0.3) -> None:
+        f.check_node_id(node_id)
+        self.bus = bus
+        self.node_id = node_id
+        self.network = canopen.Network(bus)
+        self.node = self.network.add_node(node_id, eds)
+        self.heartbeat = HeartbeatConsumer(heartbeat_timeout)
+        self.heartbeat.watch(node_id)
+        self.emcy = EmcyConsumer()
+        self.dropped = 0
+        self._notifier: can.Notifier | None = None
+        self._bootup = threading.Event()
+        self.heartbeat.on_bootup = lambda nid: self._bootup.set() if nid == node_id else None
+        self.cyclic: CyclicExchange | None = None
+        self.bus_load: BusLoad | None = None
+
+    # --------------------------------------------------------------- plumbing
+    def dispatch(self, msg: can.Message) -> None:
+        """Any received frame that is not a cyclic TPDO."""
+        if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
+            return
+        cob = msg.arbitration_id
+        fn, nid = cob & 0x780, cob & 0x7F
+        now = time.monotonic()
+        data = bytes(msg.data)
+        if fn == f.COB_HEARTBEAT and nid:
+            self.heartbeat.on_frame(nid, data, now)
+        elif fn == f.COB_EMCY and nid:
+            self.emcy.on_frame(nid, data, now)
+        elif fn == f.COB_SDO_TX and nid:
+            self.network.notify(cob, bytearray(data), msg.timestamp)
+
+    class _Listener(can.Listener):
+        def __init__(self, master: Master) -> None:
+            self.master = master
+
+        def on_message_received(self, msg: can.Message) -> None:
+            self.master.dispatch(msg)
+
+        def on_error(self, exc: Exception) -> None:
+            """A frame python-can could not decode (udp_multicast): count it, keep going.
+            Anything else is not handled here (python-can then ends the receive thread)."""
+            if not isinstance(exc, can.CanOperationError):
+                raise NotImplementedError
+            self.master.dropped += 1
+
+    def open(self) -> Master:
+        """Start the configuration phase (a receive thread)."""
+        if self._notifier is None:
+            self._notifier = can.Notifier(self.bus, [Master._Listener(self)], timeout=0.05)
+        return self
+
+    def close(self) -> None:
+        if self._notifier is not None:
+            self._notifier.stop()
+            self._notifier = None
+
+    def __enter__(self) -> Master:
+        return self.open()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # --------------------------------------------------------------- NMT
+    def nmt(self, command: f.NmtCommand, node_id: int | None = None) -> None:
+        nid = self.node_id if node_id is None else node_id
+        self.bus.send(can.Message(arbitration_id=f.COB_NMT, data=f.encode_nmt(command, nid),
+                                  is_extended_id=False))
+
+    def reset_and_wait_bootup(self, timeout: float = 2.0, retries: int = 3) -> None:
+        """NMT reset node, then wait for the boot-up message (resent: UDP may drop it)."""
+        for _ in range(retries):
+            self._bootup.clear()
+            self.nmt(f.NmtCommand.RESET_NODE)
+            if self._bootup.wait(timeout / retries):
+                return
+        raise MasterError(f"node {self.node_id}: no boot-up within {timeout} s")
+
+    # --------------------------------------------------------------- SDO
+    def sdo_read(self, index: int, sub: int = 0) -> bytes:
+        return self._retry(lambda: self.node.sdo.upload(index, sub))
+
+    def sdo_write(self, index: int, sub: int, data: bytes) -> None:
+        self._retry(lambda: self.node.sdo.download(index, sub, data))
+
+    def read(self, index: int, sub: int = 0) -> int | float | str:
+        """Typed read by the EDS' data type."""
+        var = self.node.object_dictionary.get_variable(index, sub)
+        if var is None:
+            raise MasterError(f"0x{index:04X}:{sub} is not in the EDS")
+        value = var.decode_raw(self.sdo_read(index, sub))
+        if isinstance(value, (bytes, bytearray)):
+            raise MasterError(f"0x{index:04X}:{sub} is a domain, not a value")
+        return value  # type: ignore[no-any-return]
+
+    def write(self, index: int, sub: int, value: float | str) -> None:
+        var = self.node.object_dictionary.get_variable(index, sub)
+        if var is None:
+            raise MasterError(f"0x{index:04X}:{sub} is not in the EDS")
+        self.sdo_write(index, sub, var.encode_raw(value))
+
+    @staticmethod
+    def _retry(fn, attempts: int = 3):  # type: ignore[no-untyped-def]
+        """A lost frame (UDP) gives an SDO timeout: try again; aborts are final."""
+        for i in range(attempts):
+            try:
+                return fn()
+            except canopen.SdoCommunicationError:
+                if i == attempts - 1:
+                    raise
+
+    # --------------------------------------------------------------- PDO set-up
+    def configure_pdos(self, plan: PdoPlan, period: float, bitrate: int,
+                       sync_overflow: int = 0, max_load: float = 1.0) -> CyclicExchange:
+        """Check the bus load, then map the PDOs by SDO (CiA 301 procedure: invalidate,
+        clear the count, write the entries, set the count, validate) and build the
+        cyclic exchange. Unused PDOs of the drive are invalidated."""
+        self.bus_load = check_bus_load(plan.frames(sync_overflow >= 2), bitrate, period, max_load)
+        od = self.node.object_dictionary
+        counts = {kind: sum(1 for i in range(512) if base + i in od)
+                  for kind, base in (("rpdo", 0x1400), ("tpdo", 0x1800))}
+        if len(plan.tpdos) > counts["tpdo"] or len(plan.rpdos) > counts["rpdo"]:
+            raise MasterError(f"the plan needs {len(plan.tpdos)} TPDOs and {len(plan.rpdos)} "
+                              f"RPDOs; the EDS has {counts['tpdo']} and {counts['rpdo']}")
+        for kind, specs in (("tpdo", plan.tpdos), ("rpdo", plan.rpdos)):
+            comm0, map0 = (0x1800, 0x1A00) if kind == "tpdo" else (0x1400, 0x1600)
+            for i in range(counts[kind]):
+                cob = pdo_cob_id(kind, i + 1, self.node_id)
+                self.write(comm0 + i, 1, cob | COB_ID_INVALID)
+                if i >= len(specs):
+                    continue
+                spec = specs[i]
+                self.write(map0 + i, 0, 0)
+                for s, (index, sub) in enumerate(spec.objects, 1):
+                    bits = 8 * struct.calcsize("<" + STRUCT_FORMAT[MAPPABLE[(index, sub)][0]])
+                    self.write(map0 + i, s, mapping_entry(index, sub, bits))
+                self.write(map0 + i, 0, len(spec.objects))
+                self.write(comm0 + i, 2, spec.every if kind == "tpdo" else 1)
+                self.write(comm0 + i, 1, cob)
+        self.write(o.COMM_CYCLE_PERIOD, 0, int(round(period * 1e6)))
+        self.write(o.SYNC_OVERFLOW, 0, sync_overflow)
+        self.cyclic = CyclicExchange(self, plan, sync_overflow)
+        return self.cyclic
+
+    def start_cyclic(self) -> CyclicExchange:
+        """Hand the bus to the calling (loop) thread."""
+        if self.cyclic is None:
+            raise MasterError("configure_pdos() first")
+        self.close()
+        return self.cyclic
+
+    def stop_cyclic(self) -> None:
+        self.open()
+
+    def check_heartbeat(self, now: float | None = None) -> list[int]:
+        return self.heartbeat.check(time.monotonic() if now is None else now)
+

@@ -1,0 +1,488 @@
+"""The simulated CiA 402 drive as a pure function of the frames it receives.
+
+``SimulatedDrive.handle(can_id, data, now)`` and ``poll(now)`` return the frames to send;
+the process around it (:mod:`servo_rt.drive.process`) only moves frames between the bus
+and this object. The physics advances exactly one communication cycle period (0x1006) per
+SYNC, so the run depends on the sequence of frames, not on when the process is scheduled.
+Only the watchdogs that are defined in wall time (SYNC loss, heartbeat production) use
+``now``.
+"""
+from __future__ import annotations
+
+import struct
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+from servo_rt.canopen import frames as f
+from servo_rt.canopen.od import ObjectDictionary, SdoAbortError, Value, Variable
+from servo_rt.canopen.pdo import COB_ID_INVALID, PdoMapping, split_entry
+from servo_rt.canopen.sdo_server import SdoServer
+from servo_rt.cia402 import objects as o
+from servo_rt.cia402.statemachine import (
+    SW,
+    State,
+    apply_command,
+    decode_command,
+    statusword_for,
+)
+from servo_rt.cia402.units import Scaling
+from servo_rt.drive.config import DriveConfig
+from servo_rt.drive.od import N_RPDO, N_TPDO, build_od
+from servo_rt.drive.plant_port import Measurements, PlantPort
+
+Frame = tuple[int, bytes]
+
+
+@dataclass
+class DriveStats:
+    syncs: int = 0
+    frames_dropped: int = 0      # malformed frames addressed to us (wrong length, bad NMT ...)
+    frames_foreign: int = 0      # COB-IDs this node does not consume
+    rpdo_received: int = 0
+    rpdo_length_errors: int = 0
+    rpdo_missed: int = 0         # SYNC cycles in Operation enabled without a new RPDO
+    syncs_lost: int = 0          # gaps in the SYNC counter: periods stepped without a SYNC
+    tpdo_sent: int = 0
+    emcy_sent: int = 0
+
+
+@dataclass
+class StepRecord:
+    """True state at SYNC number ``k`` (time k * dt) and the torque applied from then on."""
+    k: int
+    t: float                 # s
+    nmt: str
+    state: str
+    mode: int
+    controlword: int
+    statusword: int
+    torque_cmd: float        # N*m motor side, applied over [t, t + dt)
+    motor_q: float           # rad, motor side
+    motor_v: float           # rad/s, motor side
+    link_q: float            # rad, link side
+    link_tip_acc: float      # m/s^2
+    position_counts: int
+
+
+@dataclass
+class _Pdo:
+    cob_id: int
+    valid: bool
+    trans_type: int
+    layout: struct.Struct
+    vars: list[Variable]
+    pending: bytes | None = None     # RPDO data received since the last SYNC
+
+
+@dataclass
+class SimulatedDrive:
+    node_id: int
+    cfg: DriveConfig
+    plant: PlantPort
+    on_step: Callable[[StepRecord], None] | None = None
+    stats: DriveStats = field(default_factory=DriveStats)
+    _emcyq: list[Frame] = field(default_factory=list, init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        f.check_node_id(self.node_id)
+        self.od: ObjectDictionary = build_od(self.node_id, self.cfg)
+        self.sdo = SdoServer(self.od)
+        self.nmt = f.NmtState.BOOTUP
+        self.state = State.NOT_READY_TO_SWITCH_ON
+        self._prev_cw = 0
+        self._rpdos: list[_Pdo] = []
+        self._tpdos: list[_Pdo] = []
+        self._by_cob: dict[int, _Pdo] = {}
+        self._k = 0                     # SYNCs consumed since reset (physics steps)
+        self._sync_ref: float | None = None   # last SYNC (or arming) time for the watchdog
+        self._last_hb: float | None = None
+        self._last_counter: int | None = None
+        self._fresh_rpdo = False
+        self._missed = 0
+        self._torque = 0.0
+        self._limited = False
+        self._meas: Measurements = self.plant.reset()
+        self._install_hooks()
+        self.fault_reason = ""
+
+    # ------------------------------------------------------------------ set-up
+    @property
+    def scaling(self) -> Scaling:
+        g = self.od.get
+        return Scaling.from_objects(int(g(o.ENCODER_RESOLUTION, 1)), int(g(o.ENCODER_RESOLUTION, 2)),
+                                    int(g(o.GEAR_RATIO, 1)), int(g(o.GEAR_RATIO, 2)),
+                                    int(g(o.MOTOR_RATED_TORQUE)))
+
+    def _install_hooks(self) -> None:
+        od = self.od
+        od.var(o.MODES_OF_OPERATION).hook = self._on_mode
+        od.var(o.CONTROLWORD).hook = self._on_controlword_sdo
+        od.var(o.PRODUCER_HEARTBEAT).hook = self._on_heartbeat_time
+        for n in range(N_RPDO):
+            self._pdo_hooks(0x1400 + n, 0x1600 + n, rx=True)
+        for n in range(N_TPDO):
+            self._pdo_hooks(0x1800 + n, 0x1A00 + n, rx=False)
+
+    def _pdo_hooks(self, comm: int, mapping: int, rx: bool) -> None:
+        od = self.od
+
+        def cob_hook(var: Variable, value: Value) -> None:
+            old = int(var.value)
+            if not old & COB_ID_INVALID and not int(value) & COB_ID_INVALID \
+                    and (old & 0x7FF) != (int(value) & 0x7FF):
+                raise SdoAbortError(f.SdoAbort.INVALID_VALUE, "change COB-ID of a valid PDO")
+            if int(value) & 0x2000_0000:
+                raise SdoAbortError(f.SdoAbort.INVALID_VALUE, "29-bit COB-IDs unsupported")
+            var.value = int(value)  # type: ignore[assignment]
+            self._build_pdos()
+
+        def type_hook(var: Variable, value: Value) -> None:
+            if not (int(value) <= 240 or int(value) >= 254):
+                raise SdoAbortError(f.SdoAbort.INVALID_VALUE, f"transmission type {value}")
+            var.value = int(value)  # type: ignore[assignment]
+            self._build_pdos()
+
+        def count_hook(var: Variable, value: Value) -> None:
+            if not int(od.get(comm, 1)) & COB_ID_INVALID:
+                raise SdoAbortError(f.SdoAbort.DEVICE_STATE, "PDO valid: disable it first")
+            bits = 0
+            for s in range(1, int(value) + 1):   # type: ignore[call-overload]
+                _, _, nbits = split_entry(int(od.get(mapping, s)))
+                if nbits == 0:
+                    raise SdoAbortError(f.SdoAbort.PARAMETER_INCOMPATIBLE, f"entry {s} empty")
+                bits += nbits
+            if bits > 64:
+                raise SdoAbortError(f.SdoAbort.PDO_LENGTH, f"{bits} bits")
+            var.value = int(value)  # type: ignore[assignment]
+            self._build_pdos()
+
+        def entry_hook(var: Variable, value: Value) -> None:
+            if int(od.get(mapping, 0)) != 0 or not int(od.get(comm, 1)) & COB_ID_INVALID:
+                raise SdoAbortError(f.SdoAbort.DEVICE_STATE, "set sub 0 to 0 and disable first")
+            index, sub, nbits = split_entry(int(value))   # type: ignore[call-overload]
+            target = od.var(index, sub)          # NO_OBJECT / NO_SUBINDEX
+            ok = target.pdo_mappable and (target.writable if rx else target.readable)
+            if not ok or nbits != PdoMapping.from_od(od, [(index, sub)]).size * 8:
+                raise SdoAbortError(f.SdoAbort.NOT_MAPPABLE, f"0x{index:04X}:{sub}")
+
+        od.var(comm, 1).hook = cob_hook
+        od.var(comm, 2).hook = type_hook
+        od.var(mapping, 0).hook = count_hook
+        for s in range(1, 9):
+            od.var(mapping, s).hook = entry_hook
+
+    def _build_pdos(self) -> None:
+        def build(comm: int, mapping: int) -> _Pdo:
+            cob = int(self.od.get(comm, 1))
+            entries = [split_entry(int(self.od.get(mapping, s)))
+                       for s in range(1, int(self.od.get(mapping, 0)) + 1)]
+            layout = PdoMapping.from_od(self.od, [(i, s) for i, s, _ in entries])
+            return _Pdo(cob & 0x7FF, not cob & COB_ID_INVALID, int(self.od.get(comm, 2)),
+                        layout.struct, [self.od.var(i, s) for i, s, _ in entries])
+
+        self._rpdos = [build(0x1400 + n, 0x1600 + n) for n in range(N_RPDO)]
+        self._tpdos = [build(0x1800 + n, 0x1A00 + n) for n in range(N_TPDO)]
+        self._by_cob = {p.cob_id: p for p in self._rpdos if p.valid}
+
+    def _on_mode(self, var: Variable, value: Value) -> None:
+        if int(value) not in (o.Mode.CSP, o.Mode.CST):  # type: ignore[call-overload]
+            raise SdoAbortError(f.SdoAbort.INVALID_VALUE, f"mode {value} (supported: 8, 10)")
+        self.od.set(o.MODES_DISPLAY, 0, int(value))  # type: ignore[call-overload]
+
+    def _on_controlword_sdo(self, var: Variable, value: Value) -> None:
+        self._controlword(int(value))  # type: ignore[call-overload]
+
+    def _on_heartbeat_time(self, var: Variable, value: Value) -> None:
+        self._last_hb = None      # restart production with the new period
+
+    # ------------------------------------------------------------------ boot
+    def boot(self, now: float) -> list[Frame]:
+        """Power-on / reset node: defaults, plant reset, boot-up message, pre-operational."""
+        self.od.reset()
+        self.sdo.reset()
+        self._build_pdos()
+        self.state = State.SWITCH_ON_DISABLED        # transition 1 is automatic
+        self._prev_cw = 0
+        self._k = 0
+        self._sync_ref = None
+        self._last_counter = None
+        self._last_hb = now
+        self._torque = 0.0
+        self._meas = self.plant.reset()
+        self._update_actuals()
+        self.nmt = f.NmtState.PRE_OPERATIONAL
+        return [(f.COB_HEARTBEAT + self.node_id, f.encode_heartbeat(f.NmtState.BOOTUP))]
+
+    def _reset_communication(self, now: float) -> list[Frame]:
+        self.od.reset(0x1000, 0x1FFF)
+        self.sdo.reset()
+        self._build_pdos()
+        self._last_hb = now
+        self.nmt = f.NmtState.PRE_OPERATIONAL
+        return [(f.COB_HEARTBEAT + self.node_id, f.encode_heartbeat(f.NmtState.BOOTUP))]
+
+    # ------------------------------------------------------------------ receive
+    def handle(self, can_id: int, data: bytes, now: float) -> list[Frame]:
+        """One received frame; returns the frames to send. Never raises for bad input."""
+        nid = self.node_id
+        if can_id == f.COB_NMT:
+            return self._on_nmt(data, now)
+        if self.nmt == f.NmtState.BOOTUP:
+            return []
+        if can_id == int(self.od.get(o.COB_ID_SYNC)) & 0x7FF:
+            if self.nmt == f.NmtState.STOPPED:
+                return []
+            try:
+                counter = f.decode_sync(bytes(data))
+            except f.FrameError:
+                self.stats.frames_dropped += 1
+                return []
+            return self._on_sync(now, counter)
+        if can_id == f.COB_SDO_RX + nid:
+            if self.nmt == f.NmtState.STOPPED:
+                return []
+            try:
+                resp = self.sdo.handle(bytes(data))
+            except Exception:  # noqa: BLE001 -- a hook bug must not take the drive down
+                resp = f.sdo_abort(0, 0, f.SdoAbort.GENERAL)
+            if resp is None:
+                self.stats.frames_dropped += 1 if len(data) != 8 else 0
+                return self._drain_emcy()
+            return [(f.COB_SDO_TX + nid, resp)] + self._drain_emcy()
+        pdo = self._by_cob.get(can_id)
+        if pdo is not None:
+            if self.nmt != f.NmtState.OPERATIONAL:
+                return []
+            if len(data) < pdo.layout.size:
+                self.stats.rpdo_length_errors += 1
+                return [self._emcy(f.EMCY_PDO_LENGTH, f.ERR_REG_COMMUNICATION, clear=True)]
+            self.stats.rpdo_received += 1
+            if pdo.trans_type >= 254:       # event-driven: act at once
+                self._apply_rpdo(pdo, bytes(data))
+            else:
+                pdo.pending = bytes(data[: pdo.layout.size])
+            return self._drain_emcy()
+        self.stats.frames_foreign += 1
+        return []
+
+    def _on_nmt(self, data: bytes, now: float) -> list[Frame]:
+        try:
+            cmd, target = f.decode_nmt(bytes(data))
+        except f.FrameError:
+            self.stats.frames_dropped += 1
+            return []
+        if target not in (0, self.node_id):
+            return []
+        if cmd == f.NmtCommand.RESET_NODE:
+            return self.boot(now)
+        if cmd == f.NmtCommand.RESET_COMMUNICATION:
+            return self._reset_communication(now)
+        before = self.nmt
+        self.nmt = {
+            f.NmtCommand.START: f.NmtState.OPERATIONAL,
+            f.NmtCommand.STOP: f.NmtState.STOPPED,
+            f.NmtCommand.ENTER_PRE_OPERATIONAL: f.NmtState.PRE_OPERATIONAL,
+        }[cmd]
+        if before == f.NmtState.OPERATIONAL and self.nmt != before and self._torque_on:
+            self._fault(f.EMCY_COMMUNICATION, "left NMT operational with the drive enabled")
+        if self.nmt == f.NmtState.OPERATIONAL and before != self.nmt:
+            self._missed = 0
+            self._sync_ref = None
+        return self._drain_emcy()
+
+    # ------------------------------------------------------------------ CiA 402
+    @property
+    def _torque_on(self) -> bool:
+        return self.state in (State.OPERATION_ENABLED, State.QUICK_STOP_ACTIVE)
+
+    def _controlword(self, cw: int) -> None:
+        self.od.set(o.CONTROLWORD, 0, cw)
+        cmd = decode_command(cw, self._prev_cw)
+        self._prev_cw = cw
+        qs_option = int(self.od.get(o.QUICK_STOP_OPTION))
+        new = apply_command(self.state, cmd, quick_stop_stays=qs_option >= 5)
+        if new == State.SWITCH_ON_DISABLED and self.state == State.FAULT:
+            self.od.set(o.ERROR_CODE, 0, 0)
+            self.od.set(o.ERROR_REGISTER, 0, 0)
+            self.fault_reason = ""
+            self._queue_emcy(f.EMCY_NO_ERROR, 0)
+        if new == State.OPERATION_ENABLED and self.state != new:
+            self._missed = 0
+            self._sync_ref = None        # the SYNC watchdog starts with the next poll
+        self.state = new
+        self._update_statusword()
+
+    def _fault(self, code: int, reason: str) -> None:
+        """Fault reaction: torque off at once, statusword fault, EMCY."""
+        if self.state == State.FAULT:
+            return
+        self.state = State.FAULT          # fault reaction (torque off) completes at once
+        self._torque = 0.0
+        self.fault_reason = reason
+        reg = f.ERR_REG_GENERIC | (f.ERR_REG_COMMUNICATION if code & 0xF000 == 0x8000 else 0)
+        self.od.set(o.ERROR_CODE, 0, code)
+        self.od.set(o.ERROR_REGISTER, 0, reg)
+        self._queue_emcy(code, reg)
+        self._update_statusword()
+
+    def _queue_emcy(self, code: int, reg: int) -> None:
+        self._emcyq.append(self._emcy(code, reg))
+
+    def _emcy(self, code: int, reg: int, clear: bool = False) -> Frame:
+        self.stats.emcy_sent += 1
+        cob = int(self.od.get(o.COB_ID_EMCY)) & 0x7FF
+        return (cob, f.Emcy(code, reg if not clear else int(self.od.get(o.ERROR_REGISTER)) | reg,
+                            struct.pack("<I", self._k & 0xFFFFFFFF) + b"\0").encode())
+
+    def _drain_emcy(self) -> list[Frame]:
+        if not self._emcyq:
+            return []
+        q, self._emcyq = self._emcyq, []
+        return q
+
+    def _update_statusword(self) -> None:
+        extra = int(SW.REMOTE)
+        if self.state == State.OPERATION_ENABLED:
+            extra |= SW.FOLLOWS_COMMAND
+        if self._limited:
+            extra |= SW.INTERNAL_LIMIT
+        self.od.set(o.STATUSWORD, 0, statusword_for(self.state, extra))
+
+    def _update_actuals(self) -> None:
+        sc, m = self.scaling, self._meas
+        self.od.set(o.POSITION_ACTUAL, 0, sc.motor_rad_to_counts(m.motor_q))
+        self.od.set(o.VELOCITY_ACTUAL, 0, sc.motor_rad_s_to_counts_per_s(m.motor_v))
+        self.od.set(o.TORQUE_ACTUAL, 0, sc.torque_to_permille(m.torque))
+        self.od.set(o.LINK_STATE, 1, float(m.link_q))
+        self.od.set(o.LINK_STATE, 2, float(m.link_tip_acc))
+        self._update_statusword()
+
+    def _apply_rpdo(self, pdo: _Pdo, data: bytes) -> None:
+        values = pdo.layout.unpack_from(data)
+        for var, value in zip(pdo.vars, values):
+            if var.index == o.CONTROLWORD:
+                continue
+            var.value = value
+        for var, value in zip(pdo.vars, values):
+            if var.index == o.CONTROLWORD:
+                self._controlword(int(value))
+        self._fresh_rpdo = True
+
+    def _torque_command(self) -> float:
+        """Motor torque (N*m) for the next period from mode, state and targets."""
+        sc, g = self.scaling, self.od.get
+        self._limited = False
+        if not self._torque_on:
+            return 0.0
+        offset = sc.permille_to_torque(int(g(o.TORQUE_OFFSET)))
+        if self.state == State.QUICK_STOP_ACTIVE:
+            tau = -float(g(o.CSP_GAINS, 2)) * self._meas.motor_v   # brake on the kd gain
+        elif int(g(o.MODES_DISPLAY)) == o.Mode.CSP:
+            q_t = sc.counts_to_motor_rad(int(g(o.TARGET_POSITION)))
+            tau = (float(g(o.CSP_GAINS, 1)) * (q_t - self._meas.motor_q)
+                   - float(g(o.CSP_GAINS, 2)) * self._meas.motor_v + offset)
+        else:
+            tau = sc.permille_to_torque(int(g(o.TARGET_TORQUE))) + offset
+        limit = sc.permille_to_torque(int(g(o.MAX_TORQUE)))
+        if abs(tau) > limit:
+            self._limited = True
+            tau = limit if tau > 0 else -limit
+        return tau
+
+    # ------------------------------------------------------------------ SYNC
+    def _catch_up(self, counter: int | None) -> None:
+        """SYNCs lost on the way (UDP) show as a gap in the SYNC counter (0x1019 >= 2): the
+        physics still advances one period per SYNC the master sent, with the torque held."""
+        overflow = int(self.od.get(o.SYNC_OVERFLOW))
+        last, self._last_counter = self._last_counter, counter
+        if counter is None or last is None or overflow < 2:
+            return
+        missing = (counter - last - 1) % overflow
+        dt = int(self.od.get(o.COMM_CYCLE_PERIOD)) * 1e-6
+        for _ in range(missing):
+            self.stats.syncs_lost += 1
+            self._log_step(dt)
+            self._meas = self.plant.step(self._torque, dt)
+            self._k += 1
+        if missing:
+            self._update_actuals()
+
+    def _log_step(self, dt: float) -> None:
+        if self.on_step is not None:
+            m = self._meas
+            self.on_step(StepRecord(self._k, self._k * dt, self.nmt.name, self.state.name,
+                                    int(self.od.get(o.MODES_DISPLAY)), self._prev_cw,
+                                    int(self.od.get(o.STATUSWORD)), self._torque, m.motor_q,
+                                    m.motor_v, m.link_q, m.link_tip_acc,
+                                    int(self.od.get(o.POSITION_ACTUAL))))
+
+    def _on_sync(self, now: float, counter: int | None = None) -> list[Frame]:
+        self.stats.syncs += 1
+        self._sync_ref = now
+        self._catch_up(counter)
+        out: list[Frame] = []
+        operational = self.nmt == f.NmtState.OPERATIONAL
+        if operational:
+            self._fresh_rpdo = False
+            for pdo in self._rpdos:
+                if pdo.pending is not None and pdo.trans_type <= 240:
+                    self._apply_rpdo(pdo, pdo.pending)
+                    pdo.pending = None
+            if self.state == State.OPERATION_ENABLED:
+                if self._fresh_rpdo:
+                    self._missed = 0
+                else:
+                    self._missed += 1
+                    self.stats.rpdo_missed += 1
+                    limit = int(self.od.get(o.RPDO_TIMEOUT))
+                    if limit and self._missed > limit:
+                        self._fault(f.EMCY_RPDO_TIMEOUT, f"no RPDO for {self._missed} SYNCs")
+        if self.state == State.QUICK_STOP_ACTIVE and abs(self._meas.motor_v) < 1e-3 \
+                and int(self.od.get(o.QUICK_STOP_OPTION)) < 5:
+            self.state = State.SWITCH_ON_DISABLED       # quick stop completed (option 1..4)
+        self._update_statusword()
+        # Sample at SYNC and send the synchronous TPDOs (state at time k * dt).
+        if operational:
+            for pdo in self._tpdos:
+                if pdo.valid and 1 <= pdo.trans_type <= 240 and self._k % pdo.trans_type == 0:
+                    out.append((pdo.cob_id, pdo.layout.pack(*[v.value for v in pdo.vars])))
+                    self.stats.tpdo_sent += 1
+        # Step the physics exactly one communication cycle period.
+        dt = int(self.od.get(o.COMM_CYCLE_PERIOD)) * 1e-6
+        self._torque = self._torque_command()
+        self._log_step(dt)
+        self._meas = self.plant.step(self._torque, dt)
+        self._k += 1
+        self._update_actuals()
+        return out + self._drain_emcy()
+
+    # ------------------------------------------------------------------ time
+    def poll(self, now: float) -> list[Frame]:
+        """Wall-time duties: heartbeat production, SYNC loss watchdog."""
+        out: list[Frame] = []
+        if self.nmt == f.NmtState.BOOTUP:
+            return out
+        hb_ms = int(self.od.get(o.PRODUCER_HEARTBEAT))
+        if hb_ms:
+            if self._last_hb is None or now - self._last_hb >= hb_ms * 1e-3:
+                self._last_hb = now
+                out.append((f.COB_HEARTBEAT + self.node_id, f.encode_heartbeat(self.nmt)))
+        timeout_us = int(self.od.get(o.SYNC_TIMEOUT))
+        if timeout_us and self._torque_on and self.nmt == f.NmtState.OPERATIONAL:
+            if self._sync_ref is None:
+                self._sync_ref = now
+            elif now - self._sync_ref > timeout_us * 1e-6:
+                self._fault(f.EMCY_SYNC_LOSS,
+                            f"no SYNC for {1e3 * (now - self._sync_ref):.1f} ms")
+        return out + self._drain_emcy()
+
+    def next_deadline(self, now: float) -> float:
+        """Latest time the process should call poll() again (s, same clock as now)."""
+        hb_ms = int(self.od.get(o.PRODUCER_HEARTBEAT))
+        t = now + 0.05
+        if hb_ms and self._last_hb is not None:
+            t = min(t, self._last_hb + hb_ms * 1e-3)
+        timeout_us = int(self.od.get(o.SYNC_TIMEOUT))
+        if timeout_us and self._torque_on:
+            t = min(t, now + timeout_us * 1e-6 / 4)
+        return max(t, now)
