@@ -1,0 +1,176 @@
+"""``servo-rt ctl``: command-line client of the daemon's control socket.
+
+    servo-rt ctl enable
+    servo-rt ctl move 1.57:0.5 0:0.5                 # q:T pairs (rad, s), v a j unknown
+    servo-rt ctl move 1.57,0,0,0,0.5                 # q,v,a,j,T; empty or "null" = unknown
+    servo-rt ctl append --file more.json             # a JSON list of waypoints
+    servo-rt ctl status [--json]
+    servo-rt ctl subscribe --decimation 20 --count 10
+    servo-rt ctl raw '{"cmd": "ping"}'
+
+The socket is --socket, else [control] socket of --config, else $SERVO_RT_SOCKET, else
+/run/servo-rt/control.sock. Exit status: 0 ok, 1 error reply or no daemon, 2 bad arguments.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+from typing import Any
+
+from servo_rt.errors import InputError
+
+_NULLS = ("", "null", "none", "-", "?")
+
+
+def parse_waypoint_arg(text: str, where: str) -> dict[str, Any]:
+    """``q:T`` or ``q,v,a,j,T`` (empty / null = unknown) -> a waypoint object."""
+
+    def num(s: str, name: str, required: bool) -> float | None:
+        s = s.strip()
+        if s.lower() in _NULLS:
+            if required:
+                raise InputError(f"{where}: {name} is required")
+            return None
+        try:
+            return float(s)
+        except ValueError:
+            raise InputError(f"{where}: {name}: not a number: {s!r}") from None
+
+    if ":" in text and "," not in text:
+        q, _, T = text.partition(":")
+        return {"q": num(q, "q", True), "T": num(T, "T", True)}
+    parts = text.split(",")
+    if len(parts) != 5:
+        raise InputError(f"{where}: expected q:T or q,v,a,j,T, got {text!r}")
+    names = ("q", "v", "a", "j", "T")
+    return {n: num(p, n, n in ("q", "T")) for n, p in zip(names, parts)}
+
+
+def _waypoints(args: argparse.Namespace) -> list[Any]:
+    wps: list[Any] = []
+    if args.file:
+        try:
+            data = json.loads(Path(args.file).read_text())
+        except OSError as exc:
+            raise InputError(f"--file {args.file}: {exc.strerror}") from None
+        except json.JSONDecodeError as exc:
+            raise InputError(f"--file {args.file}: line {exc.lineno}: {exc.msg}") from None
+        if isinstance(data, dict) and "waypoints" in data:
+            data = data["waypoints"]
+        if not isinstance(data, list):
+            raise InputError(f"--file {args.file}: expected a JSON list of waypoints")
+        wps.extend(data)
+    for i, text in enumerate(args.waypoint or []):
+        wps.append(parse_waypoint_arg(text, f"waypoint {i + 1} ({text!r})"))
+    if not wps:
+        raise InputError("no waypoints: give q:T pairs, q,v,a,j,T tuples or --file")
+    return wps
+
+
+def socket_path(args: argparse.Namespace) -> str:
+    if args.socket:
+        return str(args.socket)
+    if args.config:
+        from servo_rt.daemon.config import load_config
+
+        return load_config(args.config).control.socket
+    from servo_rt.daemon.client import DEFAULT_SOCKET_ENV
+    from servo_rt.daemon.config import DEFAULT_SOCKET
+
+    return os.environ.get(DEFAULT_SOCKET_ENV) or DEFAULT_SOCKET
+
+
+def _print_status(st: dict[str, Any]) -> None:
+    fault = st.get("fault")
+    line = f"state {st.get('state')}"
+    if fault:
+        line += f" ({fault.get('reason')}: {fault.get('detail')})"
+    print(line)
+    for name, ax in (st.get("axes") or {}).items():
+        print(f"  {name}: position {ax.get('position')} rad, following error "
+              f"{ax.get('following_error')} rad, queue {ax.get('queue_depth')}")
+    loop = st.get("loop")
+    if loop:
+        print("  loop: " + ", ".join(f"{k} {v}" for k, v in loop.items()))
+
+
+def run(args: argparse.Namespace) -> int:
+    from servo_rt.daemon.client import ControlClient, ControlError
+
+    path = socket_path(args)
+    try:
+        with ControlClient(path, timeout=args.timeout) as c:
+            cmd = args.ctl
+            if cmd == "raw":
+                c.send_line(args.line.encode())
+                msg = c.read_message()
+                if msg is None:
+                    print("servo-rt ctl: no reply", file=sys.stderr)
+                    return 1
+                print(json.dumps(msg))
+                return 0 if msg.get("ok", True) else 1
+            if cmd == "subscribe":
+                c.subscribe(args.decimation, args.fields.split(",") if args.fields else None)
+                n = 0
+                for ev in c.events(timeout=args.idle):
+                    for s in ev.get("samples", []):
+                        print(json.dumps(s), flush=True)
+                        n += 1
+                        if args.count and n >= args.count:
+                            return 0
+                    if ev.get("dropped"):
+                        print(f"servo-rt ctl: {ev['dropped']} samples dropped", file=sys.stderr)
+                return 0
+            if cmd in ("move", "append"):
+                result = c.request(cmd, axis=args.axis, waypoints=_waypoints(args))
+            elif cmd == "status":
+                result = c.status()
+                if not args.json:
+                    _print_status(result)
+                    return 0
+            elif cmd == "ping":
+                result = c.ping()
+            else:
+                result = c.request(cmd, axis=args.axis)
+            print(json.dumps(result))
+            return 0
+    except ControlError as exc:
+        print(f"servo-rt ctl {args.ctl}: {exc}", file=sys.stderr)
+        return 1
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("ctl", help="send commands to a running daemon (control socket)",
+                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--socket", type=Path, help="control socket path")
+    p.add_argument("--config", type=Path, help="take the socket path from this axis.toml")
+    p.add_argument("--timeout", type=float, default=5.0, help="s to wait for a reply")
+    csub = p.add_subparsers(dest="ctl", metavar="COMMAND", required=True)
+    for name, text in (("enable", "enable the drive (hold position)"),
+                       ("disable", "disable the drive"),
+                       ("stop", "smooth stop of the running move"),
+                       ("quick-stop", "quick stop, then disable"),
+                       ("fault-reset", "leave FAULT (to IDLE)")):
+        c = csub.add_parser(name, help=text)
+        c.add_argument("--axis", help="axis name (default: the first)")
+    for name, text in (("move", "start a move through waypoints"),
+                       ("append", "append waypoints to the running move")):
+        c = csub.add_parser(name, help=text)
+        c.add_argument("waypoint", nargs="*", help="q:T or q,v,a,j,T (rad, rad/s, rad/s^2, "
+                                                   "rad/s^3, s); empty = unknown")
+        c.add_argument("--file", help="JSON list of waypoints ({q, v, a, j, T} or lists)")
+        c.add_argument("--axis", help="axis name (default: the first)")
+    c = csub.add_parser("status", help="state, positions, queue, loop statistics")
+    c.add_argument("--json", action="store_true", help="print the raw JSON result")
+    csub.add_parser("ping", help="check that the daemon answers")
+    c = csub.add_parser("subscribe", help="print telemetry samples as JSON lines")
+    c.add_argument("--decimation", type=int, default=1, help="every n-th tick (default 1)")
+    c.add_argument("--fields", help="comma-separated fields (default: all)")
+    c.add_argument("--count", type=int, default=0, help="stop after this many samples")
+    c.add_argument("--idle", type=float, default=2.0, help="stop after this many s without data")
+    c = csub.add_parser("raw", help="send one raw JSON line, print the reply")
+    c.add_argument("line", help="the request line")
+    p.set_defaults(func=run)

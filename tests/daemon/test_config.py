@@ -1,0 +1,163 @@
+"""Configuration: the example loads; every kind of bad input names the file and key path."""
+from __future__ import annotations
+
+import copy
+import math
+import tomllib
+from pathlib import Path
+
+import pytest
+
+from servo_rt.daemon.config import example_config_path, load_config, parse_config
+from servo_rt.errors import InputError
+
+
+@pytest.fixture
+def doc() -> dict:
+    return tomllib.loads(example_config_path().read_text())
+
+
+def err(doc: dict) -> str:
+    with pytest.raises(InputError) as ei:
+        parse_config(doc, "axis.toml")
+    return str(ei.value)
+
+
+def test_example_loads_with_units_and_sides():
+    cfg = load_config(example_config_path())
+    ax = cfg.axes[0]
+    assert cfg.loop.period_s == 0.0005 and cfg.loop.overrun == "skip"
+    assert ax.mode == "cst" and ax.side == "motor" and ax.encoder.side == "motor"
+    assert cfg.control.mode == 0o660
+    assert ax.counts_to_rad(ax.encoder.counts_per_rev) == pytest.approx(2 * math.pi)
+    assert ax.rad_to_counts(2 * math.pi) == pytest.approx(ax.encoder.counts_per_rev)
+    assert ax.feedforward.model == "physical"
+
+
+def test_defaults_when_optional_tables_are_missing(doc):
+    for key in ("loop", "control", "telemetry"):
+        del doc[key]
+    cfg = parse_config(doc, "axis.toml")
+    assert cfg.loop.period_s == 0.0005 and cfg.control.socket == "/run/servo-rt/control.sock"
+
+
+def test_the_brief_example_message(doc):
+    doc["axes"][0]["pid"]["kp"] = -1
+    assert err(doc) == "axis.toml: axes[0].pid.kp: must be >= 0, got -1"
+
+
+@pytest.mark.parametrize("path, value, expect", [
+    (("loop", "period_s"), 0.0, "axis.toml: loop.period_s: must be >= 1e-05"),
+    (("loop", "period_s"), "0.5ms", "axis.toml: loop.period_s: expected a number, got string"),
+    (("loop", "overrun"), "later", "axis.toml: loop.overrun: must be one of skip, catch-up"),
+    (("loop", "rt_priority"), 100, "axis.toml: loop.rt_priority: must be <= 99"),
+    (("loop", "mlockall"), 1, "axis.toml: loop.mlockall: expected true or false"),
+    (("loop", "feedback_timeout_ticks"), True, "loop.feedback_timeout_ticks: expected an integer"),
+    (("control", "mode"), 0o666, "axis.toml: control.mode: must give others no access"),
+    (("telemetry", "file"), "run.txt", "telemetry.file: must end in .npz or .csv"),
+    (("bus", "bitrate"), 5, "axis.toml: bus.bitrate: must be >= 1000"),
+])
+def test_bad_values(doc, path, value, expect):
+    doc[path[0]][path[1]] = value
+    assert expect in err(doc)
+
+
+@pytest.mark.parametrize("key, value, expect", [
+    ("node_id", 0, "axes[0].node_id: must be >= 1, got 0"),
+    ("node_id", 128, "axes[0].node_id: must be <= 127"),
+    ("mode", "cyclic", "axes[0].mode: must be one of cst, csp"),
+    ("side", "gear", "axes[0].side: must be one of motor, link"),
+    ("gear_ratio", 0, "axes[0].gear_ratio: must be > 0"),
+    ("name", "", "axes[0].name: must be a non-empty name"),
+])
+def test_bad_axis_values(doc, key, value, expect):
+    doc["axes"][0][key] = value
+    assert expect in err(doc)
+
+
+def test_nan_and_inf_are_refused(doc):
+    doc["axes"][0]["limits"]["velocity_rad_s"] = float("nan")
+    assert "axes[0].limits.velocity_rad_s: must be finite" in err(doc)
+    doc["axes"][0]["limits"]["velocity_rad_s"] = float("inf")
+    assert "axes[0].limits.velocity_rad_s: must be finite" in err(doc)
+
+
+def test_unknown_keys_name_their_path(doc):
+    d = copy.deepcopy(doc)
+    d["loop"]["perod_s"] = 0.001
+    assert "axis.toml: loop.perod_s: unknown key" in err(d)
+    d = copy.deepcopy(doc)
+    d["axes"][0]["limits"]["speed"] = 1
+    assert "axes[0].limits.speed: unknown key" in err(d)
+    d = copy.deepcopy(doc)
+    d["extra"] = {}
+    assert "axis.toml: extra: unknown key" in err(d)
+    d = copy.deepcopy(doc)
+    d["bus"]["colour"] = "blue"
+    assert "bus.colour: unknown key" in err(d)
+
+
+@pytest.mark.parametrize("path", [("bus",), ("axes",), ("axes", 0, "encoder"),
+                                  ("axes", 0, "limits"), ("axes", 0, "pid"),
+                                  ("axes", 0, "pid", "kp"), ("axes", 0, "limits", "torque_nm"),
+                                  ("axes", 0, "node_id"), ("axes", 0, "encoder", "counts_per_rev")])
+def test_missing_keys(doc, path):
+    t = doc
+    for p in path[:-1]:
+        t = t[p]
+    del t[path[-1]]
+    shown = ".".join(str(p) for p in path).replace(".0", "[0]")
+    assert f"axis.toml: {shown}: missing (required)" in err(doc)
+
+
+def test_cross_checks(doc):
+    d = copy.deepcopy(doc)
+    d["axes"][0]["limits"]["position_max_rad"] = -300.0
+    assert "axes[0].limits.position_max_rad: must be > position_min_rad" in err(d)
+    d = copy.deepcopy(doc)
+    d["axes"].append(copy.deepcopy(d["axes"][0]))
+    assert "axes[1].name: 'joint1' is already axes[0]'s name" in err(d)
+    d["axes"][1]["name"] = "joint2"
+    assert "axes[1].node_id: 1 is already axes[0]'s node-ID" in err(d)
+    d = copy.deepcopy(doc)
+    d["axes"][0]["mode"] = "csp"
+    assert "axes[0].pid: not used in mode csp" in err(d)
+    del d["axes"][0]["pid"]
+    assert parse_config(d, "axis.toml").axes[0].pid is None
+    d = copy.deepcopy(doc)
+    d["axes"][0]["feedforward"]["a4"] = 1e-4
+    assert "axes[0].feedforward.a4: give either the physical model" in err(d)
+    d = copy.deepcopy(doc)
+    d["axes"][0]["feedforward"] = {"enabled": True, "reference": "motor", "a2": 0.1}
+    assert "axes[0].feedforward.reference: \"motor\" needs the physical model" in err(d)
+    d["axes"][0]["feedforward"] = {"enabled": True}
+    assert "axes[0].feedforward: enabled, but neither" in err(d)
+    d["axes"][0]["feedforward"] = {"a4": 1e-4, "a2": 0.1}
+    ff = parse_config(d, "axis.toml").axes[0].feedforward
+    assert ff.model == "gains" and ff.a2 == 0.1 and ff.k == 1.0
+
+
+def test_wrong_table_types(doc):
+    d = copy.deepcopy(doc)
+    d["axes"] = {"name": "x"}
+    assert "axis.toml: axes: expected one or more [[axes]] tables" in err(d)
+    d = copy.deepcopy(doc)
+    d["axes"][0]["pid"] = 3
+    assert "axis.toml: axes[0].pid: expected a table, got integer" in err(d)
+
+
+def test_file_errors(tmp_path: Path):
+    with pytest.raises(InputError, match=r"nope\.toml: cannot read"):
+        load_config(tmp_path / "nope.toml")
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[loop]\nperiod_s = \n")
+    with pytest.raises(InputError, match=r"bad\.toml: invalid TOML: .*line 2"):
+        load_config(bad)
+
+
+def test_pid_params_bridge(doc):
+    pytest.importorskip("servo_rt.core")
+    cfg = parse_config(doc, "axis.toml")
+    p = cfg.axes[0].pid_params(cfg.loop.period_s)
+    assert p.kp == cfg.axes[0].pid.kp and p.out_limit == cfg.axes[0].limits.torque_nm
+    assert p.dt == 0.0005
