@@ -99,3 +99,15 @@ def test_online_rejects_bad_waypoint_without_losing_state() -> None:
         p2.push(Waypoint(2, 0, 0, 0))
     out = p.push(Waypoint(2, 0, 0, 0))
     assert list(out.degree) == [6, 5]
+
+
+@given(streams(min_size=2, max_size=10))
+def test_push_with_time_to_reach_equals_batch(wps: list[Waypoint]) -> None:
+    """Streams that give each waypoint the time to reach it (after=...) plan the same."""
+    from dataclasses import replace
+
+    batch = plan_septic(wps)
+    p = OnlinePlanner(replace(wps[0], T=None))
+    parts = [p.push(replace(w, T=None), after=prev.T).data for prev, w in zip(wps, wps[1:])]
+    parts.append(p.finish().data)
+    assert np.array_equal(np.concatenate(parts), batch.data)

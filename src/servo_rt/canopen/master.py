@@ -160,6 +160,48 @@ class CyclicExchange:
         self._sync_i = (self._sync_i + 1) % len(self._syncs)
         self.bus.send(msg)
 
+    def poll(self, deadline: float | None = None) -> int:
+        """Read every frame received since the last call, without waiting; returns the bitmask
+        of TPDOs among them (bit i: TPDO i+1) and clears it.
+
+        For the no-wait cycle of a servo loop: poll (TPDOs of the previous SYNC), compute,
+        :meth:`send_rpdo`, then :meth:`sync`. The drive applies the RPDO at that SYNC and
+        answers with its TPDOs, which the next poll reads: one period of transport delay,
+        whatever the scheduling of either process within the period. With ``deadline``
+        (time.monotonic s), a TPDO1 not yet in is waited for until then.
+        """
+        recv, tpdo, fb = self._recv, self._tpdo, self.feedback
+        clock = time.monotonic
+        while True:
+            timeout = 0.0
+            if deadline is not None and not fb.received & 1:
+                timeout = max(0.0, deadline - clock())
+            msg = recv(timeout)
+            if msg is None:
+                if timeout == 0.0:
+                    break
+                continue
+            if msg.arbitration_id in tpdo:
+                self._take(msg)
+            else:
+                self.stats.other_frames += 1
+                self.master.dispatch(msg)
+        got = self.feedback.received
+        self.feedback.received = 0
+        self.stats.cycles += 1
+        if got & 1:
+            self.stats.complete += 1
+        else:
+            self.stats.incomplete += 1
+        return got
+
+    def sync(self) -> None:
+        """Send the next SYNC (with its counter) without reading anything first."""
+        msg = self._syncs[self._sync_i]
+        self._sync_i = (self._sync_i + 1) % len(self._syncs)
+        self._k += 1
+        self.bus.send(msg)
+
     def _recv(self, timeout: float) -> can.Message | None:
         try:
             return self.bus.recv(timeout)

@@ -61,6 +61,7 @@ class LoopSection:
     disable_gc: bool = True             # no automatic garbage collection while the loop runs
     switch_interval_s: float = 2e-5     # sys.setswitchinterval while the loop runs; 0: keep
     feedback_timeout_ticks: int = 3     # ticks without a TPDO before FAULT (feedback lost)
+    tpdo_wait: float = 0.3              # periods a tick waits for a TPDO that is not in yet
 
 
 @dataclass(frozen=True)
@@ -329,6 +330,7 @@ def _loop(t: _Table | None) -> LoopSection:
         switch_interval_s=t.number("switch_interval_s", d.switch_interval_s, ge=0.0, le=0.1),
         feedback_timeout_ticks=t.integer("feedback_timeout_ticks", d.feedback_timeout_ticks,
                                          ge=1, le=10_000),
+        tpdo_wait=t.number("tpdo_wait", d.tpdo_wait, ge=0.0, le=100.0),
     )
     if 0 < s.switch_interval_s < 1e-6:
         t.fail("switch_interval_s",

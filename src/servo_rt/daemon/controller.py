@@ -29,10 +29,13 @@ class Controller(Protocol):
 
     def disable(self, axis: str | None) -> dict[str, Any]: ...
 
-    def move(self, axis: str | None, waypoints: Sequence[Waypoint]) -> dict[str, Any]:
-        """Start a move from the current state (all waypoints accepted, or none)."""
+    def move(self, axis: str | None, waypoints: Sequence[Waypoint],
+             options: Mapping[str, Any] | None = None) -> dict[str, Any]:
+        """Start a move from the current state (all waypoints accepted, or none).
+        ``options``: profile, feedforward, accel, more (docs/control-protocol.md)."""
 
-    def append(self, axis: str | None, waypoints: Sequence[Waypoint]) -> dict[str, Any]:
+    def append(self, axis: str | None, waypoints: Sequence[Waypoint],
+               options: Mapping[str, Any] | None = None) -> dict[str, Any]:
         """Stream more waypoints onto the running move (all or none)."""
 
     def stop(self, axis: str | None) -> dict[str, Any]: ...
@@ -88,14 +91,16 @@ class FakeController:
             raise CommandRefused(f"queue full: {len(self.queue)} waypoints queued, room for "
                                  f"{self.queue_cap - len(self.queue)}", code="busy")
 
-    def move(self, axis: str | None, waypoints: Sequence[Waypoint]) -> dict[str, Any]:
+    def move(self, axis: str | None, waypoints: Sequence[Waypoint],
+             options: Mapping[str, Any] | None = None) -> dict[str, Any]:
         self.calls.append(("move", axis))
         self._room(waypoints)
         self.sm.move()
         self.queue = list(waypoints)
         return self._ok()
 
-    def append(self, axis: str | None, waypoints: Sequence[Waypoint]) -> dict[str, Any]:
+    def append(self, axis: str | None, waypoints: Sequence[Waypoint],
+               options: Mapping[str, Any] | None = None) -> dict[str, Any]:
         self.calls.append(("append", axis))
         self._room(waypoints)
         self.sm.append()

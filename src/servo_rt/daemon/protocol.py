@@ -38,8 +38,9 @@ COMMANDS = ("enable", "disable", "move", "append", "stop", "quick-stop", "fault-
 
 # the fields each command accepts beside "id" and "cmd"
 _FIELDS: dict[str, tuple[str, ...]] = {
-    "enable": ("axis",), "disable": ("axis",), "move": ("axis", "waypoints"),
-    "append": ("axis", "waypoints"), "stop": ("axis",), "quick-stop": ("axis",),
+    "enable": ("axis",), "disable": ("axis",),
+    "move": ("axis", "waypoints", "profile", "feedforward", "accel", "more"),
+    "append": ("axis", "waypoints", "feedforward", "more"), "stop": ("axis",), "quick-stop": ("axis",),
     "fault-reset": ("axis",), "status": (), "subscribe": ("decimation", "fields"),
     "unsubscribe": (), "ping": (),
 }
@@ -92,6 +93,10 @@ class Request:
     waypoints: tuple[Waypoint, ...] = ()
     decimation: int = 1
     fields: tuple[str, ...] | None = None
+    options: Mapping[str, Any] | None = None   # move/append: profile, feedforward, accel, more
+
+
+PROFILES = ("septic", "trapezoid")
 
 
 def _is_number(v: Any) -> bool:
@@ -226,6 +231,29 @@ def parse_request(doc: Any, limits_of: Mapping[str, Limits] | None = None,
             exc.req_id = req_id
             raise
 
+    options: dict[str, Any] | None = None
+    if cmd in ("move", "append"):
+        options = {}
+        prof = doc.get("profile", "septic")
+        if prof not in PROFILES:
+            raise ProtocolError(E_REQUEST, f"profile: expected one of {', '.join(PROFILES)}, "
+                                           f"got {prof!r}", req_id)
+        options["profile"] = prof
+        for key in ("feedforward", "more"):
+            if key in doc and doc[key] is not None:
+                if not isinstance(doc[key], bool):
+                    raise ProtocolError(E_REQUEST, f"{key}: expected true or false, got "
+                                                   f"{_jtype(doc[key])}", req_id)
+                options[key] = doc[key]
+        if "accel" in doc and doc["accel"] is not None:
+            a = doc["accel"]
+            if not _is_number(a) or not math.isfinite(a) or not a > 0:
+                raise ProtocolError(E_REQUEST, f"accel: expected a number > 0 rad/s^2, got "
+                                               f"{a!r}", req_id)
+            if prof != "trapezoid":
+                raise ProtocolError(E_REQUEST, "accel: only with profile trapezoid", req_id)
+            options["accel"] = float(a)
+
     decimation = 1
     fields: tuple[str, ...] | None = None
     if cmd == "subscribe":
@@ -241,7 +269,7 @@ def parse_request(doc: Any, limits_of: Mapping[str, Limits] | None = None,
             if not isinstance(raw_fields, list) or not all(isinstance(f, str) for f in raw_fields):
                 raise ProtocolError(E_REQUEST, "fields: expected a list of strings", req_id)
             fields = tuple(raw_fields)
-    return Request(req_id, cmd, axis, waypoints, decimation, fields)
+    return Request(req_id, cmd, axis, waypoints, decimation, fields, options)
 
 
 def _jtype(v: Any) -> str:

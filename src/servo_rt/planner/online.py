@@ -20,6 +20,7 @@ give identical segments.
 from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
+from dataclasses import replace
 
 import numpy as np
 
@@ -62,9 +63,11 @@ class OnlinePlanner:
         """Waypoints received but not yet planned."""
         return len(self._pending)
 
-    def push(self, wp: Waypoint) -> SegmentTable:
+    def push(self, wp: Waypoint, after: float | None = None) -> SegmentTable:
         """Add the next waypoint; returns the segments that became final (maybe none).
 
+        ``after``: the duration (s) from the previous waypoint to this one, for streams that
+        give each waypoint the time to reach it; it replaces the previous waypoint's T.
         A bad waypoint raises InputError and leaves the planner as it was.
         """
         if self._finished:
@@ -72,11 +75,18 @@ class OnlinePlanner:
         n = self._index + len(self._pending) + 1
         check_waypoint(wp, f"{self._source} {n + 1}", need_T=False)
         prev_T = self._pending[-1].T if self._pending else self._T
+        if after is not None:
+            prev_T = after
         if prev_T is None or not prev_T > 0:
             raise InputError(
                 f"{self._source} {n}, column T: duration to the next waypoint must be > 0 s, "
                 f"got {prev_T!r}"
             )
+        if after is not None:
+            if self._pending:
+                self._pending[-1] = replace(self._pending[-1], T=after)
+            else:
+                self._T = after
         self._pending.append(wp)
         return self._drain(final=False)
 

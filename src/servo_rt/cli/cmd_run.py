@@ -1,0 +1,74 @@
+"""``servo-rt run --config axis.toml``: the servo daemon (docs/configuration.md)."""
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+
+from servo_rt.errors import InputError
+
+log = logging.getLogger("servo_rt.daemon")
+
+
+def run(args: argparse.Namespace) -> int:
+    logging.basicConfig(level=getattr(logging, args.log_level.upper()), stream=sys.stdout,
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    from servo_rt.bus import open_bus
+    from servo_rt.canopen.master import MasterError
+    from servo_rt.daemon.config import example_config_path, load_config
+    from servo_rt.daemon.runtime import Daemon, install_signal_handlers
+    from servo_rt.daemon.sdnotify import SdNotifier
+    from servo_rt.daemon.server import ControlServer
+
+    path = args.config or str(example_config_path())
+    cfg = load_config(path)
+    if args.socket:
+        from dataclasses import replace
+
+        cfg = replace(cfg, control=replace(cfg.control, socket=args.socket))
+    bus = open_bus(cfg.bus.bus_config())
+    notifier = SdNotifier()
+    daemon = Daemon(cfg, bus, record=args.record)
+    install_signal_handlers(daemon)
+    try:
+        try:
+            daemon.start(boot_timeout=args.boot_timeout)
+        except (MasterError, TimeoutError) as exc:
+            raise InputError(f"drive {cfg.axes[0].node_id} on {cfg.bus.interface}:"
+                             f"{cfg.bus.channel}: {exc}") from None
+        server = ControlServer(daemon, cfg.control.socket, mode=cfg.control.mode,
+                               group=cfg.control.group, max_line_bytes=cfg.control.max_line_bytes,
+                               max_clients=cfg.control.max_clients)
+        server.start()
+        notifier.ready(f"servo loop at {1 / cfg.loop.period_s:g} Hz, socket "
+                       f"{cfg.control.socket}")
+        log.info("ready: %s, control socket %s", path, cfg.control.socket)
+        print(f"servo-rt: ready (control socket {cfg.control.socket})", flush=True)
+        try:
+            daemon.wait(notifier)
+        finally:
+            notifier.stopping("stopping")
+            log.info("shutting down: %s", daemon.sm.state.value)
+            daemon.shutdown()
+            server.stop()
+    finally:
+        bus.shutdown()
+    st = daemon.sm.snapshot
+    log.info("stopped in state %s%s", st.state.value,
+             f" ({st.reason.value}: {st.detail})" if st.reason else "")
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("run", help="run the servo daemon (0.5 ms loop, CAN drive, control socket)",
+                       description="Run the servo daemon: boots the CiA 402 drive, runs the "
+                       "real-time loop and serves the control socket until SIGTERM/SIGINT "
+                       "(then a controlled stop, the drive disabled, exit status 0).")
+    p.add_argument("--config", help="axis.toml (default: the example for the simulated drive, "
+                   "servo_rt/data/axis-sim.toml)")
+    p.add_argument("--socket", help="override [control].socket")
+    p.add_argument("--record", help="telemetry file (.npz or .csv), overrides [telemetry].file")
+    p.add_argument("--boot-timeout", type=float, default=6.0,
+                   help="s to wait for the drive's boot-up (default 6)")
+    p.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
+    p.set_defaults(func=run)

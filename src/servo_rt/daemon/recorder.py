@@ -1,0 +1,82 @@
+"""Telemetry recording: every tick (or every n-th) into preallocated blocks, saved on exit.
+
+The loop thread only writes into a numpy block; a new block (``np.empty``, no zeroing) is
+taken every ``BLOCK`` rows. ``save()`` writes ``.npz`` (numpy arrays, one per field) or
+``.csv`` (header = field names). Units: s, rad (axis side), N*m, m/s^2.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from servo_rt.daemon.state import State
+
+BLOCK = 20_000
+STATE_CODES = {s: i for i, s in enumerate(State)}
+
+DTYPE = np.dtype([
+    ("k", "<i8"), ("t", "<f8"),                       # tick index, control time (s)
+    ("q_ref", "<f8"), ("v_ref", "<f8"), ("a_ref", "<f8"), ("j_ref", "<f8"), ("s_ref", "<f8"),
+    ("q_cmp", "<f8"),                                 # position the PID compares with (rad)
+    ("q", "<f8"), ("error", "<f8"),                   # measured (rad), q_cmp - q (rad)
+    ("tau", "<f8"), ("tau_ff", "<f8"), ("tau_p", "<f8"), ("tau_i", "<f8"), ("tau_d", "<f8"),
+    ("link_acc", "<f8"), ("link_q", "<f8"),           # tip acceleration (m/s^2), link (rad)
+    ("status", "<i4"), ("state", "<i4"), ("fresh", "<i1"),
+])
+
+UNITS = {"t": "s", "q_ref": "rad", "v_ref": "rad/s", "a_ref": "rad/s^2", "j_ref": "rad/s^3",
+         "s_ref": "rad/s^4", "q_cmp": "rad", "q": "rad", "error": "rad", "tau": "N*m",
+         "tau_ff": "N*m", "tau_p": "N*m", "tau_i": "N*m", "tau_d": "N*m", "link_acc": "m/s^2",
+         "link_q": "rad"}
+
+
+class Recorder:
+    def __init__(self, path: Path, decimation: int = 1) -> None:
+        if path.suffix not in (".npz", ".csv"):
+            raise ValueError(f"telemetry file {path}: must end in .npz or .csv")
+        self.path = path
+        self.decimation = max(1, int(decimation))
+        self.blocks: list[np.ndarray] = [np.empty(BLOCK, DTYPE)]
+        self.n = 0  # rows in the last block
+
+    def push(self, k: int, t: float, out: Any, q: float, tau: float, link_acc: float,
+             link_q: float, state: State, fresh: bool) -> None:
+        if k % self.decimation:
+            return
+        if self.n == BLOCK:
+            self.blocks.append(np.empty(BLOCK, DTYPE))
+            self.n = 0
+        r = out.ref
+        self.blocks[-1][self.n] = (k, t, r.q, r.v, r.a, r.j, r.s, out.q_cmp, q, out.error, tau,
+                                   out.tau_ff, out.tau_p, out.tau_i, out.tau_d, link_acc, link_q,
+                                   out.status, STATE_CODES[state], fresh)
+        self.n += 1
+
+    def data(self) -> np.ndarray:
+        parts = self.blocks[:-1] + [self.blocks[-1][: self.n]]
+        return np.concatenate(parts) if parts else np.empty(0, DTYPE)
+
+    def save(self) -> Path:
+        data = self.data()
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        if self.path.suffix == ".npz":
+            np.savez(self.path, **{name: data[name] for name in DTYPE.names},
+                     units=np.array([f"{k}={v}" for k, v in UNITS.items()]),
+                     states=np.array([s.value for s in State]))
+        else:
+            header = ",".join(DTYPE.names)
+            cols = np.column_stack([data[n].astype(float) for n in DTYPE.names])
+            np.savetxt(self.path, cols, delimiter=",", header=header, comments="", fmt="%.10g")
+        return self.path
+
+
+def load(path: str | Path) -> dict[str, np.ndarray]:
+    """A recording as a dict of arrays (either format)."""
+    path = Path(path)
+    if path.suffix == ".npz":
+        with np.load(path) as z:
+            return {k: z[k] for k in z.files if k not in ("units", "states")}
+    data = np.genfromtxt(path, delimiter=",", names=True)
+    return {n: data[n] for n in data.dtype.names}

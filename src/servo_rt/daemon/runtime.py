@@ -1,0 +1,570 @@
+"""The servo daemon: one CST axis over CAN, the 0.5 ms loop, the control socket.
+
+Threads and who owns what:
+
+* **loop thread** (:class:`~servo_rt.daemon.loop.LoopThread`, SCHED_FIFO where permitted):
+  every period SYNC -> TPDOs -> C tick -> RPDO (:meth:`Daemon.cycle`). It is the only thread
+  that touches the C axis (queue push and reset, tick) and the bus. It takes work from
+  :attr:`Daemon.inbox`, a deque (atomic under the GIL, never blocks), a few items per tick.
+* **control thread** (:class:`~servo_rt.daemon.server.ControlServer`): parses requests and
+  calls the :class:`~servo_rt.daemon.controller.Controller` methods here, which check the
+  state, plan (the online planner runs here, not in the loop) and post work to the inbox.
+* **main thread**: set-up, signals, the systemd watchdog, the controlled shutdown.
+
+A request that fails (bad waypoints, a planned path beyond the limits, a full queue) is
+refused whole: the planner is restored and nothing reaches the loop.
+"""
+from __future__ import annotations
+
+import copy
+import logging
+import math
+import signal
+import threading
+import time
+from collections import deque
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from servo_rt.cia402.statemachine import State as DriveState
+from servo_rt.core import Axis, FeedForward, ffi, lib
+from servo_rt.daemon.config import AxisSection, DaemonConfig
+from servo_rt.daemon.drive_link import CW_ENABLE, CW_QUICK_STOP, CW_SHUTDOWN, DriveLink
+from servo_rt.daemon.loop import LoopThread
+from servo_rt.daemon.protocol import Limits, Waypoint
+from servo_rt.daemon.recorder import Recorder
+from servo_rt.daemon.rt import RtSettings
+from servo_rt.daemon.sdnotify import LoopWatchdog, SdNotifier
+from servo_rt.daemon.state import CommandRefused, FaultReason, State, StateMachine
+from servo_rt.daemon.telemetry import TelemetryRing
+from servo_rt.errors import InputError
+from servo_rt.planner import OnlinePlanner, SegmentTable, plan_septic, trapezoid_from_times
+from servo_rt.planner import Waypoint as PWaypoint
+
+log = logging.getLogger("servo_rt.daemon")
+
+LEAD_S = 0.02               # a new move starts this long after the request (s)
+PUSH_PER_TICK = 16          # segments the loop moves from the inbox into the C queue per tick
+STATUS = {0: "ok", 1: "hold", 2: "starved", 3: "waiting"}
+
+
+@dataclass(frozen=True)
+class MoveOptions:
+    """Per-move options of the protocol's ``move``/``append`` (docs/control-protocol.md)."""
+
+    profile: str = "septic"          # "septic" (jerk-continuous) or "trapezoid"
+    feedforward: bool | None = None  # None: as configured
+    accel: float | None = None       # rad/s^2, trapezoid only (default: the axis limit)
+    more: bool = False               # more waypoints will be appended to this stream
+
+
+def feedforward_of(ax: AxisSection) -> FeedForward | None:
+    f = ax.feedforward
+    if f.model == "physical":
+        return FeedForward.from_physical(f.J1, f.J2, f.b1, f.b2, f.k)
+    if f.model == "gains":
+        return FeedForward.from_gains(f.a4, f.a3, f.a2, f.a1, f.k)
+    return None
+
+
+class Daemon:
+    """One axis; implements the control server's Controller interface."""
+
+    def __init__(self, cfg: DaemonConfig, bus: Any, *, record: str | None = None) -> None:
+        if len(cfg.axes) != 1:
+            raise InputError(f"{cfg.source}: axes: servo-rt run drives one axis per process "
+                             f"(found {len(cfg.axes)}); run one daemon per axis")
+        self.cfg = cfg
+        self.ax_cfg = ax = cfg.axes[0]
+        self.period = cfg.loop.period_s
+        self.ff = feedforward_of(ax)
+        self.ff_default = bool(ax.feedforward.enabled and self.ff is not None)
+        self.axis = Axis(ax.pid_params(self.period), self.ff, ff_enabled=self.ff_default,
+                         ref_mode="motor" if ax.feedforward.reference == "motor" else "load")
+        self.link = DriveLink(bus, cfg, ax)
+        self.sm = StateMachine()
+        self.inbox: deque[tuple[Any, ...]] = deque()
+        ring_n = max(1, int(cfg.telemetry.ring_s / self.period))
+        self.ring = TelemetryRing(ring_n)
+        path = record if record is not None else cfg.telemetry.file
+        self.recorder = Recorder(Path(path), cfg.telemetry.decimation) if path else None
+        lim = ax.limits
+        self._limits = {ax.name: Limits(lim.position_min_rad, lim.position_max_rad,
+                                        lim.velocity_rad_s, lim.acceleration_rad_s2,
+                                        lim.jerk_rad_s3)}
+        self.sat_ticks = int(math.ceil(lim.torque_saturation_s / self.period)) \
+            if lim.torque_saturation_s > 0 else 0
+        self.feedback_timeout = cfg.loop.feedback_timeout_ticks
+        self.wait_s = cfg.loop.tpdo_wait * self.period  # longest wait for a late TPDO
+        # --- shared between threads (single writer each; plain attribute writes)
+        self.t_now = 0.0            # control time of the last tick (s)   [loop]
+        self.meas = 0.0             # last measured position (rad)        [loop]
+        self.gen = 0                # move generation: stale inbox items are dropped [loop]
+        self.drive_enabled = False  # the drive is in Operation Enabled and the loop commands it
+        self.starved = False
+        self.fault_tick: int | None = None
+        self.missing = 0
+        self.feedback_seen = False
+        self.saturated = 0
+        self.counters = {"feedback_missing": 0, "segments_pushed": 0, "refused": 0}
+        self._cw = CW_SHUTDOWN
+        self._pending: SegmentTable | None = None   # segments waiting for room in the C queue
+        self._pending_gen = -1
+        self._stop_quick = False
+        self._k = 0
+        # --- control thread only
+        self._lock = threading.Lock()              # serialises controller calls
+        self._planner: OnlinePlanner | None = None
+        self._plan_end: tuple[float, tuple[float, float, float, float]] | None = None
+        self._plan_gen = 0
+        self.loop: LoopThread | None = None
+        self._shutdown = threading.Event()
+
+    # ================================================================ Controller (control thread)
+    def limits(self) -> Mapping[str, Limits]:
+        return self._limits
+
+    def _axis_ok(self, axis: str | None) -> None:
+        if axis is not None and axis != self.ax_cfg.name:
+            raise CommandRefused(f"no axis {axis!r}", code="unknown-axis")
+
+    def _reply(self) -> dict[str, Any]:
+        return {"state": self.sm.state.value, "queue_depth": self.axis.depth}
+
+    def enable(self, axis: str | None, timeout: float = 2.0) -> dict[str, Any]:
+        self._axis_ok(axis)
+        with self._lock:
+            if self.sm.state is State.FAULT:
+                self.sm.enable()  # raises: send fault-reset first
+            if self.sm.state is State.IDLE:
+                self.inbox.append(("enable",))
+                self.sm.enable()
+        deadline = time.monotonic() + timeout
+        while not self.drive_enabled and time.monotonic() < deadline:
+            if self.sm.state is State.FAULT:
+                raise CommandRefused(f"enable: the drive faulted: {self.sm.snapshot.detail}",
+                                     code="state")
+            time.sleep(0.002)
+        if not self.drive_enabled:
+            raise CommandRefused(f"enable: the drive did not reach Operation Enabled within "
+                                 f"{timeout:g} s (drive state: {self.link.drive_state()})",
+                                 code="state")
+        return self._reply()
+
+    def disable(self, axis: str | None) -> dict[str, Any]:
+        self._axis_ok(axis)
+        with self._lock:
+            self.sm.disable()
+            self._planner = None
+            self._plan_end = None
+            self.inbox.append(("disable",))
+        return self._reply()
+
+    def move(self, axis: str | None, waypoints: Sequence[Waypoint],
+             options: Mapping[str, Any] | None = None) -> dict[str, Any]:
+        self._axis_ok(axis)
+        opts = MoveOptions(**options) if options else MoveOptions()
+        with self._lock:
+            st = self.sm.state
+            if st is not State.ENABLED:
+                self.sm.move()  # raises with the reason
+            t0 = max(self.t_now + LEAD_S, self.axis.queue_end[0])
+            q0 = self.axis.queue_end[1]
+            start = (q0, 0.0, 0.0, 0.0)
+            table = self._plan(None, start, t0, waypoints, opts)
+            self.sm.move()
+            self._post(table, opts)
+            return {**self._reply(), "t_start": t0, "t_end": self._plan_end[0] if self._plan_end
+                    else t0, "segments": len(table)}
+
+    def append(self, axis: str | None, waypoints: Sequence[Waypoint],
+               options: Mapping[str, Any] | None = None) -> dict[str, Any]:
+        self._axis_ok(axis)
+        opts = MoveOptions(**options) if options else MoveOptions()
+        with self._lock:
+            if self.sm.state not in (State.ENABLED, State.MOVING):
+                self.sm.append()  # raises with the reason
+            planner = self._planner
+            if self._plan_end is None or self._plan_end[0] < self.t_now + LEAD_S * 0.5:
+                # nothing planned ahead (idle, or the queue ran dry): start from where it holds
+                planner = None
+                t0 = max(self.t_now + LEAD_S, self.axis.queue_end[0])
+                start = (self.axis.queue_end[1], 0.0, 0.0, 0.0)
+            else:
+                t0, start = self._plan_end
+            table = self._plan(planner, start, t0, waypoints, opts)
+            self.sm.append()
+            self._post(table, opts)
+            return {**self._reply(), "segments": len(table),
+                    "pending_waypoints": self._planner.pending if self._planner else 0}
+
+    def _plan(self, planner: OnlinePlanner | None, start: tuple[float, float, float, float],
+              t0: float, wps: Sequence[Waypoint], opts: MoveOptions) -> SegmentTable:
+        """Plan ``wps`` (all or nothing); updates the planner state only on success."""
+        if opts.profile == "trapezoid":
+            return self._plan_trapezoid(start, t0, wps, opts)
+        if opts.profile != "septic":
+            raise CommandRefused(f"profile: unknown {opts.profile!r} (septic, trapezoid)",
+                                 code="bad-request")
+        trial = copy.deepcopy(planner) if planner is not None else OnlinePlanner(
+            PWaypoint(*start, T=None), t0, source="stream waypoint")
+        parts = []
+        for i, w in enumerate(wps):
+            try:
+                parts.append(trial.push(PWaypoint(w.q, w.v, w.a, w.j, None), after=w.T))
+            except InputError as exc:
+                raise CommandRefused(f"waypoints[{i}]: {exc}", code="bad-waypoint") from None
+        if not opts.more:
+            parts.append(trial.finish())
+        table = SegmentTable.concat(parts)
+        self._check_path(table, wps)
+        if len(table) > self.axis.free:
+            raise CommandRefused(f"queue full: {len(table)} segments do not fit "
+                                 f"({self.axis.free} free)", code="busy")
+        self._planner = trial if opts.more else None
+        self._plan_end = (trial.t_end, trial.state)
+        return table
+
+    def _plan_trapezoid(self, start: tuple[float, float, float, float], t0: float,
+                        wps: Sequence[Waypoint], opts: MoveOptions) -> SegmentTable:
+        if len(wps) != 1:
+            raise CommandRefused("trapezoid: give exactly one waypoint (target q, T = move "
+                                 "time)", code="bad-waypoint")
+        if any(abs(x) > 0 for x in start[1:]):
+            raise CommandRefused("trapezoid: starts only from rest", code="state")
+        a = opts.accel if opts.accel is not None else self._limits[self.ax_cfg.name] \
+            .acceleration_rad_s2
+        d = wps[0].q - start[0]
+        T = wps[0].T
+        if d == 0:
+            raise CommandRefused("trapezoid: already at the target", code="bad-waypoint")
+        disc = T * T - 4 * abs(d) / a
+        if not (math.isfinite(a) and a > 0) or disc < 0:
+            raise CommandRefused(f"trapezoid: {abs(d):g} rad in {T:g} s needs an acceleration "
+                                 f">= {4 * abs(d) / T**2:g} rad/s^2, got {a:g}",
+                                 code="bad-waypoint")
+        t_acc = (T - math.sqrt(disc)) / 2
+        table = trapezoid_from_times(start[0], math.copysign(a, d), t_acc, T - 2 * t_acc, t_acc,
+                                     t0)
+        self._check_path(table, wps)
+        self._planner = None
+        self._plan_end = (table.t_end, (wps[0].q, 0.0, 0.0, 0.0))
+        return table
+
+    def _check_path(self, table: SegmentTable, wps: Sequence[Waypoint]) -> None:
+        """The planned path itself must respect the limits (not only its waypoints)."""
+        if not len(table):
+            return
+        lim = self._limits[self.ax_cfg.name]
+        t = np.linspace(table.t_start, table.t_end, 40 * len(table) + 1)
+        st = table.evaluate(t, order=3)
+        checks = ((0, "position", "rad"), (1, "velocity", "rad/s"), (2, "acceleration",
+                                                                      "rad/s^2"))
+        for col, name, unit in checks:
+            x = st[:, col]
+            if col == 0:
+                bad = (x < lim.position_min_rad - 1e-9) | (x > lim.position_max_rad + 1e-9)
+                bound = f"[{lim.position_min_rad:g}, {lim.position_max_rad:g}]"
+            else:
+                lim_v = lim.velocity_rad_s if col == 1 else lim.acceleration_rad_s2
+                bad = np.abs(x) > lim_v * (1 + 1e-9)
+                bound = f"{lim_v:g}"
+            if bad.any():
+                i = int(np.argmax(bad))
+                seg = int(table.data["tag"][min(np.searchsorted(table.t0, t[i], "right") - 1,
+                                                len(table) - 1)])
+                raise CommandRefused(
+                    f"the planned path exceeds the {name} limit {bound} {unit}: {x[i]:.6g} "
+                    f"{unit} {t[i] - table.t_start:.4g} s into the request, between "
+                    f"waypoints {seg - 1} and {seg} of the request (rows counted from 0, "
+                    f"-1 = the start)", code="bad-waypoint")
+
+    def _post(self, table: SegmentTable, opts: MoveOptions) -> None:
+        ff = self.ff_default if opts.feedforward is None else (opts.feedforward and
+                                                                 self.ff is not None)
+        self.inbox.append(("ff", ff))
+        if len(table):
+            self.inbox.append(("segments", self.gen, table))
+
+    def stop(self, axis: str | None) -> dict[str, Any]:
+        self._axis_ok(axis)
+        with self._lock:
+            if self.sm.state is State.MOVING:
+                self._planner = None
+                self._plan_end = None
+                self.inbox.append(("stop",))
+            self.sm.stop()
+        return self._reply()
+
+    def quick_stop(self, axis: str | None) -> dict[str, Any]:
+        self._axis_ok(axis)
+        with self._lock:
+            self._planner = None
+            self._plan_end = None
+            if self.sm.state in (State.MOVING, State.ENABLED, State.STOPPING):
+                self.inbox.append(("quick-stop",))
+            self.sm.quick_stop()
+        return self._reply()
+
+    def fault_reset(self, axis: str | None) -> dict[str, Any]:
+        self._axis_ok(axis)
+        with self._lock:
+            if self.sm.state is State.FAULT:
+                self.inbox.append(("fault-reset",))
+            self.sm.fault_reset()
+        return self._reply()
+
+    def status(self) -> dict[str, Any]:
+        snap = self.sm.snapshot.as_dict()
+        out = self.axis.out
+        loop = self.loop.snapshot() if self.loop is not None else {}
+        return {**snap,
+                "t": self.t_now,
+                "drive": {"state": str(self.link.drive_state()), "statusword":
+                          self.link.sample.statusword, "enabled": self.drive_enabled},
+                "axes": {self.ax_cfg.name: {
+                    "position": self.meas, "reference": out.ref.q, "velocity_ref": out.ref.v,
+                    "following_error": out.error, "torque": out.tau, "torque_ff": out.tau_ff,
+                    "queue_depth": self.axis.depth, "starved": self.starved,
+                    "feedforward": bool(self.axis.cdata.ff_enabled), "side": self.ax_cfg.side,
+                    "units": {"position": "rad", "torque": "N*m"}}},
+                "loop": loop, "counters": dict(self.counters),
+                "bus": vars(self.link.cx.stats) if self.link.cx is not None else {}}
+
+    def telemetry(self) -> TelemetryRing | None:
+        return self.ring
+
+    # ================================================================ the loop (loop thread)
+    def _fault(self, reason: FaultReason, detail: str) -> None:
+        if self.sm.state is not State.FAULT:
+            log.error("FAULT %s: %s (tick %d)", reason.value, detail, self._k)
+            self.fault_tick = self._k
+        self.sm.fault(reason, detail)
+        self.drive_enabled = False
+
+    def on_loop_fault(self, axis: int, reason: FaultReason, detail: str) -> None:
+        self._fault(reason, detail)
+
+    def _reset_hold(self, t: float, q: float) -> None:
+        st = ffi.new("srt_state *", {"q": q})
+        lib.srt_queue_reset(ffi.addressof(self.axis.cdata, "queue"), t, st)
+        self._pending = None
+
+    def _drain_inbox(self, t: float) -> None:
+        inbox = self.inbox
+        for _ in range(8):
+            if not inbox:
+                break
+            item = inbox.popleft()
+            kind = item[0]
+            if kind == "segments":
+                if item[1] == self.gen:
+                    self._pending = item[2] if self._pending is None else SegmentTable.concat(
+                        [self._pending, item[2]])
+                    self._pending_gen = item[1]
+            elif kind == "ff":
+                self.axis.cdata.ff_enabled = 1 if item[1] else 0
+            elif kind == "enable":
+                self.drive_enabled = False
+            elif kind == "disable":
+                self.gen += 1
+                self._reset_hold(t, self.meas)
+            elif kind == "stop":
+                self.gen += 1
+                self._smooth_stop(t)
+            elif kind == "quick-stop":
+                self.gen += 1
+                self._stop_quick = True
+                self._reset_hold(t, self.meas)
+            elif kind == "fault-reset":
+                self.gen += 1
+                self._reset_hold(t, self.meas)
+        if self._pending is not None and self._pending_gen == self.gen:
+            n = min(len(self._pending), PUSH_PER_TICK, self.axis.free)
+            if n:
+                q = ffi.addressof(self.axis.cdata, "queue")
+                data = self._pending.data
+                ptr = ffi.cast("srt_segment *", ffi.from_buffer(data))
+                for i in range(n):
+                    rc = lib.srt_queue_push(q, ptr + i)
+                    if rc < 0:
+                        self._fault(FaultReason.INTERNAL, f"srt_queue_push returned {rc}")
+                        break
+                self.counters["segments_pushed"] += n
+                self._pending = SegmentTable(data[n:]) if n < len(data) else None
+        elif self._pending is not None:
+            self._pending = None
+
+    def _smooth_stop(self, t: float) -> None:
+        """Replace what is queued by a jerk-continuous stop from the last reference state."""
+        r = self.axis.out.ref
+        t_prev = t - self.period
+        q, v, a, j = r.q, r.v, r.a, r.j
+        lim = self._limits[self.ax_cfg.name]
+        self._reset_hold(t_prev, q)
+        if abs(v) < 1e-9 and abs(a) < 1e-9:
+            return
+        T = max(0.05, 2.2 * abs(v) / lim.acceleration_rad_s2,
+                math.sqrt(4 * abs(a) / lim.acceleration_rad_s2) if a else 0.0)
+        T = min(T, 5.0)
+        qf = q + v * T / 2 + a * T * T / 10
+        table = plan_septic([PWaypoint(q, v, a, j, T), PWaypoint(qf, 0.0, 0.0, 0.0)], t0=t_prev)
+        q_ptr = ffi.addressof(self.axis.cdata, "queue")
+        ptr = ffi.cast("srt_segment *", ffi.from_buffer(table.data))
+        rc = lib.srt_queue_push(q_ptr, ptr)
+        if rc < 0:
+            self._fault(FaultReason.INTERNAL, f"stop: srt_queue_push returned {rc}")
+
+    def cycle(self, k: int, t: float) -> None:
+        self._k = k
+        self.t_now = t
+        self._drain_inbox(t)
+        link = self.link
+        s = link.read(time.monotonic() + self.wait_s)
+        if s.fresh:
+            self.missing = 0
+            self.meas = s.position
+            self.feedback_seen = True
+        elif self.feedback_seen:  # armed from the first TPDO on (tick 0 has no answer yet)
+            self.missing += 1
+            self.counters["feedback_missing"] += 1
+            if self.missing >= self.feedback_timeout:
+                self._fault(FaultReason.FEEDBACK_LOST, f"no TPDO for {self.missing} ticks")
+        if k % 8 == 0:
+            codes = link.new_emcy()
+            if codes:
+                self._fault(FaultReason.EMCY, f"EMCY {', '.join(codes)} from node "
+                                              f"{self.ax_cfg.node_id}")
+            if link.heartbeat_lost():
+                self._fault(FaultReason.HEARTBEAT_LOST, f"no heartbeat from node "
+                                                        f"{self.ax_cfg.node_id} within "
+                                                        f"{self.ax_cfg.heartbeat_timeout_s:g} s")
+        dstate = link.drive_state()
+        state = self.sm.state
+        if link.drive_fault() and state is not State.FAULT and state is not State.IDLE:
+            self._fault(FaultReason.DRIVE_FAULT, f"drive statusword 0x{s.statusword:04X} "
+                                                 f"(fault bit)")
+            state = State.FAULT
+        tau = 0.0
+        out = self.axis.out
+        if state in (State.ENABLED, State.MOVING) or (state is State.STOPPING
+                                                      and not self._stop_quick):
+            if dstate is DriveState.OPERATION_ENABLED:
+                if not self.drive_enabled:
+                    self._reset_hold(t, self.meas)
+                    lib.srt_pid_reset(ffi.addressof(self.axis.cdata, "pid"))
+                    self.drive_enabled = True
+                rc = self.axis.tick_raw(t, self.meas)
+                if rc < 0:
+                    self._fault(FaultReason.INTERNAL, f"srt_axis_tick returned {rc}")
+                else:
+                    tau = out.tau
+                    self._guards(out)
+                    self.starved = rc == lib.SRT_STARVED
+                    if (rc == lib.SRT_HOLD and out.depth == 0 and self._pending is None
+                            and not self.inbox):
+                        if state is State.MOVING:
+                            self.sm.motion_done()
+                        elif state is State.STOPPING:
+                            self.sm.stopped()
+                cw = CW_ENABLE
+            else:
+                cw = link.controlword_towards(s.statusword, DriveState.OPERATION_ENABLED,
+                                              self._cw)
+        elif state is State.STOPPING:  # quick stop: the drive ramps down by itself
+            cw = CW_QUICK_STOP
+            self.drive_enabled = False
+            if dstate in (DriveState.SWITCH_ON_DISABLED, DriveState.READY_TO_SWITCH_ON):
+                self._stop_quick = False
+                self.sm.stopped()
+        elif state is State.IDLE:
+            self.drive_enabled = False
+            cw = link.controlword_towards(s.statusword, DriveState.READY_TO_SWITCH_ON, self._cw)
+        else:  # FAULT: zero torque, drive disabled
+            self.drive_enabled = False
+            cw = CW_SHUTDOWN
+        if self.sm.state is State.FAULT:
+            tau = 0.0
+            cw = CW_SHUTDOWN
+        self._cw = cw
+        link.command(cw, tau)
+        self.ring.push(k, t, out.ref.q, self.meas, out.error, tau, out.status)
+        if self.recorder is not None:
+            self.recorder.push(k, t, out, self.meas, tau, s.link_acc, s.link_q,
+                               self.sm.state, s.fresh)
+
+    def _guards(self, out: Any) -> None:
+        lim = self.ax_cfg.limits
+        if abs(out.error) > lim.following_error_rad:
+            self._fault(FaultReason.FOLLOWING_ERROR, f"|{out.error:.6g}| rad > "
+                                                     f"{lim.following_error_rad:g} rad")
+        if out.saturated:
+            self.saturated += 1
+            if self.sat_ticks and self.saturated >= self.sat_ticks:
+                self._fault(FaultReason.TORQUE_SATURATED,
+                            f"torque saturated at {lim.torque_nm:g} N*m for "
+                            f"{self.saturated * self.period:g} s")
+        else:
+            self.saturated = 0
+
+    # ================================================================ life cycle (main thread)
+    def start(self, *, boot_timeout: float = 6.0) -> None:
+        lp = self.cfg.loop
+        scaling = self.link.boot(boot_timeout)
+        log.info("drive %d booted: %d counts/rev, gear %g, rated torque %g N*m",
+                 self.ax_cfg.node_id, scaling.counts_per_rev, scaling.gear_ratio,
+                 scaling.rated_torque)
+        self.loop = LoopThread(self.cycle, period_s=lp.period_s, overrun=lp.overrun,
+                               rt=RtSettings(lp.rt_priority, lp.cpu, lp.mlockall),
+                               switch_interval_s=lp.switch_interval_s, disable_gc=lp.disable_gc,
+                               overrun_fault_after=lp.overrun_fault_after,
+                               on_fault=self.on_loop_fault, record=0)
+        self.loop.start()
+        self.loop.started_loop.wait(5.0)
+        for w in self.loop.warnings:
+            log.warning("real-time set-up: %s", w)
+
+    def request_shutdown(self, *_: object) -> None:
+        self._shutdown.set()
+
+    def wait(self, notifier: SdNotifier | None = None) -> None:
+        """Block until SIGTERM/SIGINT (or request_shutdown), petting the watchdog."""
+        wd = LoopWatchdog(notifier, lambda: self.loop.ticks if self.loop else 0) \
+            if notifier is not None and notifier.enabled else None
+        while not self._shutdown.wait(0.1):
+            if wd is not None:
+                wd.check()
+            if self.loop is not None and not self.loop.is_alive():
+                log.error("the loop thread ended: %s", self.loop.error)
+                break
+
+    def shutdown(self, timeout: float = 10.0) -> None:
+        """Controlled stop: a smooth stop if moving, then the drive disabled, then flush."""
+        if self.loop is not None and self.loop.is_alive():
+            if self.sm.state is State.MOVING:
+                log.info("shutdown: stopping the move")
+                self.stop(None)
+            deadline = time.monotonic() + timeout
+            while self.sm.state in (State.MOVING, State.STOPPING) and time.monotonic() < deadline:
+                time.sleep(0.005)
+            if self.sm.state is not State.FAULT:
+                self.disable(None)
+            t_end = time.monotonic() + 0.2
+            while self.link.drive_state() is DriveState.OPERATION_ENABLED and \
+                    time.monotonic() < t_end:
+                time.sleep(0.005)
+            self.loop.stop()
+            self.loop.join(5.0)
+        self.link.close()
+        if self.recorder is not None:
+            path = self.recorder.save()
+            log.info("telemetry written to %s", path)
+
+
+def install_signal_handlers(daemon: Daemon) -> None:
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, daemon.request_shutdown)
