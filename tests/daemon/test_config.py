@@ -112,7 +112,7 @@ def test_missing_keys(doc, path):
 
 def test_cross_checks(doc):
     d = copy.deepcopy(doc)
-    d["axes"][0]["limits"]["position_max_rad"] = -300.0
+    d["axes"][0]["limits"]["position_max_rad"] = -3000.0
     assert "axes[0].limits.position_max_rad: must be > position_min_rad" in err(d)
     d = copy.deepcopy(doc)
     d["axes"].append(copy.deepcopy(d["axes"][0]))
