@@ -168,7 +168,9 @@ int srt_queue_eval(srt_queue *q, double t, srt_state *out)
     }
     store_rel(&q->head, head);
     const double T = q->hold_T;
-    const double drift = fabs(q->hold.v) * T + 0.5 * fabs(q->hold.a) * T * T;
+    /* velocity only: an acceleration left at the end (a trapezoid's last phase) is a step
+     * the hold removes, not motion */
+    const double drift = fabs(q->hold.v) * T;
     const int moving = drift > 1e-9 * fmax(fmax(1.0, fabs(q->hold.q)), q->hold_scale);
     if (t == q->t_end && q->popped) {
         *out = q->hold;                      /* exactly at the end: the end state itself */

@@ -52,7 +52,7 @@ int srt_queue_push(srt_queue *q, const srt_segment *seg);
 /* Reference state at time t (non-decreasing between calls). Segments that end
  * at or before t are consumed. Returns SRT_OK, SRT_HOLD, SRT_STARVED or SRT_WAITING.
  * STARVED: the queue ran dry while the end state still moved, i.e.
- * |v|*T + |a|*T^2/2 > 1e-9 * max(1, |q|, max_k |c_k|) with T and c of the last segment
+ * |v|*T > 1e-9 * max(1, |q|, max_k |c_k|) with T and c of the last segment
  * (the end state is computed from c, so round-off is relative to the largest c_k). */
 int srt_queue_eval(srt_queue *q, double t, srt_state *out);
 /* Number of segments waiting (producer or consumer side). */

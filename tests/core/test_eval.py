@@ -68,7 +68,7 @@ def test_axis_tick_walks_segments_without_gap(wps: list[Waypoint]) -> None:
     assert abs(res.ref[0] - table.end_state()[0]) <= 1e-12 * coef_scale(table)[0]
     assert res.ref[1:] == (0.0, 0.0, 0.0, 0.0) and res.depth == 0
     end = table.end_state()
-    drift = abs(end[1]) * table.T[-1] + abs(end[2]) * table.T[-1] ** 2 / 2
+    drift = abs(end[1]) * table.T[-1]
     if drift > 1e-6 * max(1.0, abs(end[0]), np.abs(table.coef[-1]).max()):
         assert res.status == "starved"
     elif wps[-1].singular:  # at rest by rule

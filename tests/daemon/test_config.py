@@ -26,7 +26,7 @@ def err(doc: dict) -> str:
 def test_example_loads_with_units_and_sides():
     cfg = load_config(example_config_path())
     ax = cfg.axes[0]
-    assert cfg.loop.period_s == 0.0005 and cfg.loop.overrun == "skip"
+    assert cfg.loop.period_s == 0.0005 and cfg.loop.overrun == "catch-up"
     assert ax.mode == "cst" and ax.side == "motor" and ax.encoder.side == "motor"
     assert cfg.control.mode == 0o660
     assert ax.counts_to_rad(ax.encoder.counts_per_rev) == pytest.approx(2 * math.pi)

@@ -74,11 +74,13 @@ def feedforward_of(ax: AxisSection) -> FeedForward | None:
 class Daemon:
     """One axis; implements the control server's Controller interface."""
 
-    def __init__(self, cfg: DaemonConfig, bus: Any, *, record: str | None = None) -> None:
+    def __init__(self, cfg: DaemonConfig, bus: Any, *, record: str | None = None,
+                 record_timing: int = 0) -> None:
         if len(cfg.axes) != 1:
             raise InputError(f"{cfg.source}: axes: servo-rt run drives one axis per process "
                              f"(found {len(cfg.axes)}); run one daemon per axis")
         self.cfg = cfg
+        self.record_timing = record_timing  # per-tick timing samples kept (servo-rt bench daemon)
         self.ax_cfg = ax = cfg.axes[0]
         self.period = cfg.loop.period_s
         self.ff = feedforward_of(ax)
@@ -176,8 +178,10 @@ class Daemon:
             q0 = self.axis.queue_end[1]
             start = (q0, 0.0, 0.0, 0.0)
             table = self._plan(None, start, t0, waypoints, opts)
-            self.sm.move()
+            # post before MOVING: else the loop can see MOVING with an empty queue and inbox
+            # in between and call it done (the move then runs in state ENABLED)
             self._post(table, opts)
+            self.sm.move()
             return {**self._reply(), "t_start": t0, "t_end": self._plan_end[0] if self._plan_end
                     else t0, "segments": len(table)}
 
@@ -197,8 +201,8 @@ class Daemon:
             else:
                 t0, start = self._plan_end
             table = self._plan(planner, start, t0, waypoints, opts)
+            self._post(table, opts)  # before the state change, as in move()
             self.sm.append()
-            self._post(table, opts)
             return {**self._reply(), "segments": len(table),
                     "pending_waypoints": self._planner.pending if self._planner else 0}
 
@@ -430,6 +434,9 @@ class Daemon:
             self.meas = s.position
             self.feedback_seen = True
         elif self.feedback_seen:  # armed from the first TPDO on (tick 0 has no answer yet)
+            # a late TPDO: carry the position forward with the reference velocity, so the PID
+            # sees the last error rather than a jump (and no derivative kick when it comes)
+            self.meas += self.axis.out.ref.v * self.period
             self.missing += 1
             self.counters["feedback_missing"] += 1
             if self.missing >= self.feedback_timeout:
@@ -522,7 +529,7 @@ class Daemon:
                                rt=RtSettings(lp.rt_priority, lp.cpu, lp.mlockall),
                                switch_interval_s=lp.switch_interval_s, disable_gc=lp.disable_gc,
                                overrun_fault_after=lp.overrun_fault_after,
-                               on_fault=self.on_loop_fault, record=0)
+                               on_fault=self.on_loop_fault, record=self.record_timing)
         self.loop.start()
         self.loop.started_loop.wait(5.0)
         for w in self.loop.warnings:
