@@ -57,3 +57,116 @@ def plot_trajectories(curves: Sequence[tuple[str, list[str], np.ndarray]], out: 
     fig.savefig(out, dpi=110)
     plt.close(fig)
     return out
+
+
+# ---- daemon recordings (servo-rt run --record RUN.npz|RUN.csv) ------------------------------
+
+RECORDING_PANELS = (
+    ("position", "position (rad)"),
+    ("torque", "torque (N·m)"),
+    ("error", "following error (rad)"),
+    ("link_acc", "link-tip acc. (m/s²)"),
+)
+#: the fields a daemon recording must have (servo_rt.daemon.recorder.DTYPE)
+RECORDING_FIELDS = ("t", "q_ref", "q", "error", "tau", "tau_ff", "link_acc")
+
+#: `status` loop statistics (servo_rt.daemon.rt.RtLoop.snapshot) drawn by plot_loop_latency
+LATENCY_KEYS = (("wake_latency_us", "wake latency"), ("start_latency_us", "start latency"),
+                ("work_us", "work"), ("cycle_us", "cycle time"))
+
+
+def is_recording(path: str | Path) -> bool:
+    """A daemon recording (.npz, or a .csv whose header has the recorder's fields)."""
+    path = Path(path)
+    if path.suffix == ".npz":
+        return True
+    try:
+        with open(path) as fh:
+            header = [h.strip() for h in fh.readline().split(",")]
+    except OSError:
+        return False
+    return all(f in header for f in RECORDING_FIELDS)
+
+
+def load_recording(path: str | Path) -> dict[str, np.ndarray]:
+    """A daemon recording as arrays; InputError names the file and what is wrong."""
+    from servo_rt.daemon.recorder import load
+
+    path = Path(path)
+    try:
+        data = load(path)
+    except (OSError, ValueError, KeyError) as exc:
+        raise InputError(f"{path}: cannot read a daemon recording: {exc}") from None
+    missing = [f for f in RECORDING_FIELDS if f not in data]
+    if missing:
+        raise InputError(f"{path}: not a daemon recording (missing field {missing[0]!r}; "
+                         f"expected {', '.join(RECORDING_FIELDS)})")
+    if len(data["t"]) == 0:
+        raise InputError(f"{path}: the recording has no rows")
+    return data
+
+
+def plot_recordings(runs: Sequence[tuple[str, dict[str, np.ndarray]]], out: Path,
+                    title: str = "", loop: dict[str, Any] | None = None) -> Path:
+    """Reference vs measured, torque (command and feed-forward), following error and link-tip
+    acceleration over the loop's control time, one curve set per recording; with ``loop``
+    (the ``loop`` part of ``status``) a fifth panel with the tick timing percentiles."""
+    plt = pyplot()
+    n = len(RECORDING_PANELS) + (1 if loop else 0)
+    fig, axes = plt.subplots(n, 1, figsize=(9, 2.0 * n + 0.6))
+    axes = np.atleast_1d(axes)
+    for i, (label, d) in enumerate(runs):
+        t = d["t"]
+        pre = f"{label} " if len(runs) > 1 else ""
+        c = f"C{2 * i}"
+        c2 = f"C{2 * i + 1}"
+        axes[0].plot(t, d["q_ref"], color=c, lw=1.2, label=f"{pre}reference")
+        axes[0].plot(t, d["q"], color=c2, lw=0.8, ls="--", label=f"{pre}measured")
+        axes[1].plot(t, d["tau"], color=c, lw=0.8, label=f"{pre}τ command")
+        axes[1].plot(t, d["tau_ff"], color=c2, lw=0.8, label=f"{pre}τ_ff")
+        axes[2].plot(t, d["error"], color=c, lw=0.8, label=f"{pre}q_cmp − q")
+        acc = d["link_acc"]
+        if np.isfinite(acc).any():
+            axes[3].plot(t, acc, color=c, lw=0.6, label=f"{pre}tip acc.")
+        else:
+            axes[3].text(0.5, 0.5, "no link-acceleration TPDO in this recording",
+                         transform=axes[3].transAxes, ha="center", va="center")
+    for ax, (_, ylabel) in zip(axes, RECORDING_PANELS, strict=False):
+        ax.set_ylabel(ylabel)
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc="best", fontsize=7)
+    axes[len(RECORDING_PANELS) - 1].set_xlabel("control time t (s)")
+    if loop:
+        plot_loop_latency(axes[-1], loop)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
+def plot_loop_latency(ax: Any, loop: dict[str, Any]) -> None:
+    """Grouped bars: p50, p99, p99.9 and max (us) of the loop's timing quantities (log y)."""
+    stats = ("p50", "p99", "p999", "max")
+    names = [(k, lab) for k, lab in LATENCY_KEYS if isinstance(loop.get(k), dict)]
+    width = 0.8 / max(1, len(stats))
+    x = np.arange(len(names))
+    for j, s in enumerate(stats):
+        vals = [float(loop[k].get(s, np.nan)) for k, _ in names]
+        bars = ax.bar(x + (j - 1.5) * width, vals, width, label=s.replace("p999", "p99.9"))
+        for b, v in zip(bars, vals, strict=True):
+            if np.isfinite(v):
+                ax.annotate(f"{v:.0f}", (b.get_x() + b.get_width() / 2, v), ha="center",
+                            va="bottom", fontsize=6)
+    period = loop.get("period_s")
+    if period:
+        ax.axhline(period * 1e6, color="k", lw=0.6, ls="--", label=f"period {period * 1e6:g} us")
+    ax.set_xticks(x, [lab for _, lab in names])
+    ax.set_yscale("log")
+    ax.set_ylabel("µs")
+    ax.set_title(f"loop timing ({loop.get('ticks', '?')} ticks, {loop.get('overruns', '?')} "
+                 f"overruns, {loop.get('missed', '?')} deadlines skipped)", fontsize=9)
+    ax.legend(fontsize=7, ncol=5)
+    ax.grid(True, axis="y", alpha=0.3)

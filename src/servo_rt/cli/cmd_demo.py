@@ -20,8 +20,8 @@ def nine_points_path() -> Path:
 
 def planner_section(out: Path, dt: float) -> list[str]:
     wps = read_waypoints(nine_points_path())[""]
-    lines = ["Planner: the paper's nine points (Section 4.1), sampled by the C core at "
-             f"{dt * 1e3:g} ms", ""]
+    lines = [("Planner: the paper's nine points (Section 4.1), sampled by the C core at "
+              f"{dt * 1e3:g} ms"), ""]
     lines.append(f"  {'method':<8} {'peak v':>10} {'peak a':>10} {'peak jerk':>10} "
                  f"{'max |snap|':>11} {'max jerk step':>14}")
     lines.append(f"  {'':<8} {'rad/s':>10} {'rad/s^2':>10} {'rad/s^3':>10} {'rad/s^4':>11} "
@@ -50,20 +50,94 @@ def planner_section(out: Path, dt: float) -> list[str]:
     return lines
 
 
+def offline_section(out: Path) -> list[str]:
+    """The Fig. 9 session in the offline simulator only (when no virtual bus is available)."""
+    from servo_rt.demo.moves import SESSION
+    from servo_rt.demo.report import table_lines
+    from servo_rt.demo.stage import offline_only, paper_fig9_metrics
+
+    _, metrics = offline_only()
+    paper = paper_fig9_metrics()
+    labels = {s.key: s.short for s in SESSION}
+    results = {k: {"offline": m, "paper": paper.get(k, {})} for k, m in metrics.items()}
+    lines = [("Offline simulator only: the Fig. 9 moves (162 rad motor side in 0.82 s), "
+              "window 0.82 .. 2 s"),
+             ("  offline: the CAN loop timing; paper: servo-rt paper fig9 (no transport delay, "
+              "ideal torque)")]
+    lines += table_lines(results, labels, columns=("offline", "paper"),
+                         headers={"offline": "offline", "paper": "paper"})
+    tr, se = metrics["trapezoid_pid"], metrics["septic_ff_pid"]
+    lines.append(f"  residual ratio trapezoid/septic: offline "
+                 f"{tr['residual_accel_rms'] / se['residual_accel_rms']:.0f}x")
+    return lines
+
+
 def run(args: argparse.Namespace) -> int:
-    out = Path(args.out)
+    import subprocess
+    import time
+
+    from servo_rt.demo.bus import choose_bus
+
+    t0 = time.monotonic()
+    out = Path(args.out).resolve()
     out.mkdir(parents=True, exist_ok=True)
     for line in planner_section(out, args.dt):
         print(line)
+    print()
     sys.stdout.flush()
-    return 0
+    bus = choose_bus(args.bus, args.channel)
+    if not bus.usable:
+        for line in offline_section(out):
+            print(line)
+        print()
+        print(f"servo-rt demo: the CAN part did not run: {bus.missing}", file=sys.stderr)
+        print("servo-rt demo: run as root (a private network namespace for udp_multicast) or "
+              "create vcan0, or pass --offline for the offline part alone", file=sys.stderr)
+        return 0 if args.offline else 3
+    if args.offline:
+        for line in offline_section(out):
+            print(line)
+        return 0
+    print(f"Fig. 9 over CAN: simulated CiA 402 drive (servo-rt plant) + servo daemon (servo-rt "
+          f"run) on {bus.description}", flush=True)
+    if bus.kind == "socketcan":
+        from servo_rt.demo.stage import Progress, run_stage
+
+        return run_stage(out, bus.interface or "socketcan", bus.channel or args.channel,
+                         bus.description, rt_priority=args.rt_priority, progress=Progress(t0))
+    from servo_rt.bus.netns import netns_command
+
+    argv = [sys.executable, "-m", "servo_rt.demo.stage", "--out", str(out), "--interface",
+            bus.interface or "udp_multicast", "--channel", bus.channel or "", "--bus",
+            "udp_multicast in a private network namespace", "--rt-priority",
+            str(args.rt_priority), "--t0-offset", f"{time.monotonic() - t0:.3f}"]
+    try:
+        rc = subprocess.run(netns_command(argv), check=False).returncode
+    except KeyboardInterrupt:
+        return 130
+    if rc not in (0, 1, 2, 130):
+        print(f"servo-rt demo: error: the bus part inside the network namespace exited with "
+              f"status {rc} (unshare --net / ip set-up failed?)", file=sys.stderr)
+    return rc
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("demo", help="run the paper's moves and print their numbers",
-                       description="Plan the paper's moves, run them, print the numbers and "
-                       "write the plots.")
-    p.add_argument("--out", default="out/demo", help="folder for plots and reports "
-                   "(default out/demo)")
-    p.add_argument("--dt", type=float, default=0.0005, help="control period in s (0.0005)")
+                       description="Plan the paper's nine points; then run the paper's Fig. 9 "
+                       "move (trapezoid + PID out, septic + feed-forward + PID back) through "
+                       "the servo daemon and the simulated CiA 402 drive on the best virtual "
+                       "bus (vcan0, else udp_multicast in a private network namespace, which "
+                       "needs root), and print the residual vibration beside the offline "
+                       "simulator's. Exit status 0 on success, 1 if the run failed, 3 if no "
+                       "virtual bus is available.")
+    p.add_argument("--out", default="out/demo", help="folder for plots, logs and the JSON "
+                   "report (default out/demo)")
+    p.add_argument("--dt", type=float, default=0.0005, help="sampling period of the planner "
+                   "section in s (0.0005)")
+    p.add_argument("--bus", choices=("auto", "vcan", "netns"), default="auto",
+                   help="auto (default): vcan0 if it exists, else a private network namespace")
+    p.add_argument("--channel", default="vcan0", help="SocketCAN interface (default vcan0)")
+    p.add_argument("--rt-priority", type=int, default=70, help="SCHED_FIFO priority of the "
+                   "simulated drive process (default 70; the daemon's is in its TOML)")
+    p.add_argument("--offline", action="store_true", help="run only the offline parts (no bus)")
     p.set_defaults(func=run)

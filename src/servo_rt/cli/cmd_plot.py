@@ -1,4 +1,6 @@
-"""``servo-rt plot``: draw trajectory CSVs (q, v, a, j, s over t) side by side."""
+"""``servo-rt plot``: draw trajectory CSVs (q, v, a, j, s over t) side by side, or daemon
+recordings (``servo-rt run --record RUN.npz``): reference vs measured, torque, following
+error, link-tip acceleration."""
 from __future__ import annotations
 
 import argparse
@@ -10,27 +12,41 @@ from servo_rt.planner.csvio import read_trajectory
 
 
 def run(args: argparse.Namespace) -> int:
-    from servo_rt.plotting import plot_trajectories
+    from servo_rt.plotting import is_recording, load_recording, plot_recordings, plot_trajectories
 
     labels = args.label or []
     if labels and len(labels) != len(args.csv):
         raise InputError(f"--label: given {len(labels)} times for {len(args.csv)} files")
-    curves = []
-    for i, path in enumerate(args.csv):
-        header, rows = read_trajectory(path)
-        curves.append((labels[i] if labels else Path(path).stem, header, rows))
+    kinds = [is_recording(p) for p in args.csv]
     out = Path(args.out) if args.out else Path(args.csv[0]).with_suffix(".png")
-    plot_trajectories(curves, out, title=args.title or "")
+    if any(kinds):
+        if not all(kinds):
+            traj = args.csv[kinds.index(False)]
+            raise InputError(f"{traj}: a trajectory CSV cannot be drawn with daemon recordings "
+                             f"(plot them separately)")
+        runs = [(labels[i] if labels else Path(p).stem, load_recording(p))
+                for i, p in enumerate(args.csv)]
+        plot_recordings(runs, out, title=args.title or "")
+    else:
+        curves = []
+        for i, path in enumerate(args.csv):
+            header, rows = read_trajectory(path)
+            curves.append((labels[i] if labels else Path(path).stem, header, rows))
+        plot_trajectories(curves, out, title=args.title or "")
     print(f"wrote {out}", file=sys.stderr)
     return 0
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("plot", help="plot trajectory CSV files (q, v, a, j, s over t)",
-                       description="Overlay trajectory CSVs written by 'servo-rt plan', e.g. "
-                       "PVT and septic as in the paper's Fig. 5.")
-    p.add_argument("csv", nargs="+", help="trajectory CSV files (header t,q,v,a,j,s[,tau_ff])")
+    p = sub.add_parser("plot", help="plot trajectory CSVs or daemon recordings",
+                       description="Overlay trajectory CSVs written by 'servo-rt plan' (q, v, a, "
+                       "j, s over t; e.g. PVT and septic as in the paper's Fig. 5), or draw "
+                       "daemon recordings written by 'servo-rt run --record RUN.npz' (or .csv): "
+                       "reference vs measured, torque, following error, link-tip acceleration.")
+    p.add_argument("csv", nargs="+", metavar="FILE",
+                   help="trajectory CSV files (header t,q,v,a,j,s[,tau_ff]) or daemon "
+                   "recordings (.npz, or .csv with the recorder's header)")
     p.add_argument("--label", action="append", help="legend label per file (repeat)")
-    p.add_argument("--out", help="PNG file (default: first CSV with .png)")
+    p.add_argument("--out", help="PNG file (default: first file with .png)")
     p.add_argument("--title", help="figure title")
     p.set_defaults(func=run)

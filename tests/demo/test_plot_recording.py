@@ -1,0 +1,61 @@
+"""``servo-rt plot RUN.npz``: daemon recordings beside trajectory CSVs."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from servo_rt.cli.main import main
+from servo_rt.daemon.recorder import DTYPE
+
+pytest.importorskip("matplotlib")
+
+
+def fake_recording(path: Path, n: int = 2000) -> Path:
+    t = np.arange(n) * 0.0005
+    cols = {name: np.zeros(n, dtype=DTYPE[name]) for name in DTYPE.names}
+    cols["k"] = np.arange(n)
+    cols["t"] = t
+    cols["q_ref"] = np.sin(t)
+    cols["q"] = np.sin(t - 0.001)
+    cols["error"] = cols["q_ref"] - cols["q"]
+    cols["tau"] = 0.1 * np.cos(t)
+    cols["link_acc"] = np.sin(40 * t)
+    np.savez(path, **cols)
+    return path
+
+
+def is_png(p: Path) -> bool:
+    return p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and p.stat().st_size > 10_000
+
+
+def test_plot_npz_and_csv_recordings(tmp_path: Path, capsys) -> None:
+    run = fake_recording(tmp_path / "run.npz")
+    assert main(["plot", str(run)]) == 0
+    assert is_png(tmp_path / "run.png")
+    # the recorder's CSV form
+    from servo_rt.daemon.recorder import load
+
+    d = load(run)
+    csv = tmp_path / "run2.csv"
+    np.savetxt(csv, np.column_stack([d[n].astype(float) for n in DTYPE.names]), delimiter=",",
+               header=",".join(DTYPE.names), comments="")
+    out = tmp_path / "both.png"
+    assert main(["plot", str(run), str(csv), "--label", "a", "--label", "b", "--out",
+                 str(out)]) == 0
+    assert is_png(out)
+
+
+def test_plot_errors_name_the_file(tmp_path: Path, capsys) -> None:
+    bad = tmp_path / "bad.npz"
+    np.savez(bad, t=np.zeros(3))
+    assert main(["plot", str(bad), "--out", str(tmp_path / "x.png")]) == 2
+    err = capsys.readouterr().err
+    assert "bad.npz" in err and "not a daemon recording" in err
+    traj = tmp_path / "traj.csv"
+    traj.write_text("t,q\n0,0\n1,1\n")
+    run = fake_recording(tmp_path / "run.npz")
+    assert main(["plot", str(run), str(traj), "--out", str(tmp_path / "y.png")]) == 2
+    assert "traj.csv" in capsys.readouterr().err
+    assert not (tmp_path / "x.png").exists() and not (tmp_path / "y.png").exists()
