@@ -6,7 +6,8 @@
 Prints the table of `servo-rt bench loop` (p50, p99, p99.9, max, overruns, in us) and the
 ratios to the bare loop of this run. No assertion on the figures (a shared VM's latency varies
 run to run; the ratio is the result). SERVO_RT_BENCH_S sets the seconds per scenario (default
-2; the issue's full run is 30 s with a client streaming waypoints once the daemon is wired).
+2). The issue's full run -- the real daemon for 30 s with a client streaming waypoints -- is
+bench/test_daemon_jitter.py (docs/benchmarks.md).
 """
 from __future__ import annotations
 

@@ -57,8 +57,88 @@ def run_loop(args: argparse.Namespace) -> int:
     return 0
 
 
+DAEMON_DOC = """Jitter of the real daemon loop while a client streams waypoints and polls status.
+
+In one run: the bare C clock_nanosleep loop and cyclictest (half of --baseline before, half
+after), and between them the simulated drive (servo-rt plant) and the daemon in their own
+processes, this process streaming `append` requests (a continuous back-and-forth stream of
+singular and regular waypoints) and polling `status`. Prints wake/start latency, cycle and work
+(p50, p99, p99.9, max, overruns) with the ratios to the bare loop (goal: the daemon's p99
+within 1.5x). udp_multicast runs only inside a private network namespace, which this command
+creates itself (needs root).
+"""
+
+
+def _daemon_argv(args: argparse.Namespace) -> list[str]:
+    """The options of this invocation, for the re-run inside the network namespace."""
+    out = ["--period", repr(args.period), "--duration", repr(args.duration), "--idle",
+           repr(args.idle), "--priority", str(args.priority), "--cpu", str(args.cpu),
+           "--plant-priority", str(args.plant_priority), "--status-hz", repr(args.status_hz),
+           "--in-netns"]
+    if args.baseline is not None:
+        out += ["--baseline", repr(args.baseline)]
+    for opt in ("config", "json", "plot"):
+        v = getattr(args, opt)
+        if v is not None:
+            out += [f"--{opt}", str(Path(v).resolve())]
+    if args.no_cyclictest:
+        out.append("--no-cyclictest")
+    if args.quiet:
+        out.append("-q")
+    return out
+
+
+def run_daemon(args: argparse.Namespace) -> int:
+    import os
+    import subprocess
+
+    from servo_rt.daemon import bench_daemon as bd
+
+    if not 0 <= args.priority <= 99 or not 0 <= args.plant_priority <= 99:
+        raise InputError(f"--priority/--plant-priority: must be 0..99, got {args.priority}/"
+                         f"{args.plant_priority}")
+    if args.period > 0.1:
+        raise InputError(f"--period: {args.period} s is not a servo period (<= 0.1 s)")
+    if args.idle < 0:
+        raise InputError(f"--idle: must be >= 0 s, got {args.idle}")
+    if bd.needs_netns(args.config) and not bd.in_private_netns():
+        if args.in_netns:
+            raise InputError("bench daemon: still not in a private network namespace after "
+                             "unshare --net; refusing to open udp_multicast")
+        from servo_rt.bus.netns import netns_available
+
+        why = netns_available()
+        if why is not None:
+            print(f"bench daemon: udp_multicast needs a private network namespace: {why}. "
+                  "Run as root, or give --config with a SocketCAN bus (vcan0).", file=sys.stderr)
+            return 2
+        return subprocess.run(bd.session_argv(_daemon_argv(args)), check=False,
+                              env={**os.environ, "PYTHONUNBUFFERED": "1"}).returncode
+
+    def progress(msg: str) -> None:
+        if not args.quiet:
+            print(f"bench daemon: {msg}", file=sys.stderr, flush=True)
+
+    report = bd.run_session(args.period, args.duration, baseline_s=args.baseline,
+                            idle_s=args.idle, priority=args.priority, cpu=args.cpu,
+                            plant_priority=args.plant_priority, status_hz=args.status_hz,
+                            config=args.config, cyclictest=not args.no_cyclictest,
+                            progress=progress)
+    print(report.table(), flush=True)
+    if args.json:
+        report.write_json(args.json)
+        print(f"wrote {args.json}", file=sys.stderr)
+    if args.plot:
+        if report.plot(args.plot):
+            print(f"wrote {args.plot}", file=sys.stderr)
+        else:
+            print("bench daemon: matplotlib not installed; no plot (pip install servo-rt[plot])",
+                  file=sys.stderr)
+    return 0
+
+
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("bench", help="benchmarks of this machine (loop jitter)",
+    p = sub.add_parser("bench", help="benchmarks of this machine (loop jitter, daemon jitter)",
                        description=__doc__.splitlines()[0])
     bsub = p.add_subparsers(dest="bench", metavar="WHAT")
     p.set_defaults(func=lambda a: (p.print_help(), 2)[1])
@@ -83,3 +163,32 @@ def register(sub: argparse._SubParsersAction) -> None:
     lp.add_argument("--plot", type=Path, help="write a histogram PNG here (needs matplotlib)")
     lp.add_argument("-q", "--quiet", action="store_true", help="no progress on stderr")
     lp.set_defaults(func=run_loop)
+    dp = bsub.add_parser("daemon", help="jitter of the real daemon loop while a client streams",
+                         description=DAEMON_DOC,
+                         formatter_class=argparse.RawDescriptionHelpFormatter)
+    dp.add_argument("--period", type=_positive(float, "--period"), default=0.0005,
+                    help="loop period in s; must match [loop].period_s (default 0.0005)")
+    dp.add_argument("--duration", type=_positive(float, "--duration"), default=30.0,
+                    help="s of streaming (default 30, the issue's minimum)")
+    dp.add_argument("--baseline", type=_positive(float, "--baseline"), default=None,
+                    help="s of the bare loop and of cyclictest, half before and half after "
+                         "(default: --duration)")
+    dp.add_argument("--idle", type=float, default=3.0,
+                    help="s enabled and holding with no client traffic before the stream "
+                         "(default 3)")
+    dp.add_argument("--priority", type=int, default=80,
+                    help="SCHED_FIFO priority of the daemon loop and the baselines (default 80)")
+    dp.add_argument("--plant-priority", type=int, default=70,
+                    help="SCHED_FIFO priority of the simulated drive process (0: none; "
+                         "default 70)")
+    dp.add_argument("--cpu", type=int, default=-1, help="pin the loops to this CPU")
+    dp.add_argument("--status-hz", type=_positive(float, "--status-hz"), default=20.0,
+                    help="status polls per s (default 20)")
+    dp.add_argument("--config", help="daemon axis.toml (default: the example for the "
+                    "simulated drive, udp_multicast)")
+    dp.add_argument("--no-cyclictest", action="store_true", help="skip cyclictest")
+    dp.add_argument("--json", type=Path, help="write the JSON report here")
+    dp.add_argument("--plot", type=Path, help="write a histogram PNG here (needs matplotlib)")
+    dp.add_argument("--in-netns", action="store_true", help=argparse.SUPPRESS)
+    dp.add_argument("-q", "--quiet", action="store_true", help="no progress on stderr")
+    dp.set_defaults(func=run_daemon)

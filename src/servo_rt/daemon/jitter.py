@@ -64,6 +64,7 @@ class ScenarioResult:
     warnings: list[str] = field(default_factory=list)
     samples_ns: np.ndarray | None = None   # latency samples (not in the JSON)
     note: str = ""
+    cycle_samples_ns: np.ndarray | None = None  # start-to-start samples (not in the JSON)
 
     def as_dict(self) -> dict[str, Any]:
         d: dict[str, Any] = {
@@ -194,7 +195,7 @@ def run_bare(period_s: float, n: int, rt: RtSettings, policy: str = "skip") -> S
                           LatencyStats.from_samples(loop.samples("wake")),
                           cycle=LatencyStats.from_samples(loop.samples("cycle")),
                           sched=info.get("sched", ""), warnings=info.get("warnings", []),
-                          samples_ns=loop.samples("wake"))
+                          samples_ns=loop.samples("wake"), cycle_samples_ns=loop.samples("cycle"))
 
 
 def run_python(period_s: float, n: int, rt: RtSettings, *, busy: int = 0,

@@ -1,0 +1,61 @@
+"""The real daemon loop at 2 kHz while a client streams waypoints and polls status, beside the
+bare C clock_nanosleep loop and cyclictest in the same run (issue 5's benchmark).
+
+    .venv/bin/python -m pytest bench/test_daemon_jitter.py -s --benchmark-enable
+
+Runs ``servo-rt bench daemon``: the simulated drive and the daemon in their own processes inside
+a private network namespace created for the run (udp_multicast; needs root, skipped otherwise),
+30 s of streaming ``append`` requests (singular and regular waypoints, back and forth) with
+``status`` polled at 20 Hz, and the bare loop and cyclictest for 15 s before and 15 s after.
+Prints the table (p50, p99, p99.9, max, overruns of wake and start latency and cycle time, in
+us) with the ratios to the bare loop of this run; the goal (the daemon's start-latency p99
+within 1.5x of the bare loop's) is reported, not asserted: a shared VM's latency varies from run
+to run (docs/benchmarks.md). Asserted: the run completed and produced the table.
+
+SERVO_RT_BENCH_DAEMON_S sets the seconds of streaming (default 30, the issue's minimum; e.g. 5
+for a quick local run); the baselines take as long, split before/after.
+"""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+from servo_rt.bus.netns import netns_available
+
+
+def test_daemon_jitter(benchmark, tmp_path):
+    why = netns_available()
+    if why is not None:
+        pytest.skip(f"bench daemon: {why}")
+    seconds = float(os.environ.get("SERVO_RT_BENCH_DAEMON_S", "30"))
+    out = tmp_path / "daemon-jitter.json"
+    holder = {}
+
+    def run():
+        holder["p"] = subprocess.run(
+            [sys.executable, "-m", "servo_rt.cli.main", "bench", "daemon", "--duration",
+             repr(seconds), "--json", str(out), "-q"],
+            capture_output=True, text=True, check=False, timeout=120 + 4 * seconds)
+
+    benchmark.pedantic(run, rounds=1, iterations=1)
+    p = holder["p"]
+    print()
+    print(p.stdout)
+    assert p.returncode == 0, p.stderr[-3000:]
+    doc = json.loads(out.read_text())
+    for name, r in doc["ratios_to_bare"].items():
+        benchmark.extra_info[f"{name} p99 ratio"] = r["p99"]
+    benchmark.extra_info["goal met"] = doc["goal"]["met"]
+    results = os.environ.get("BENCH_RESULTS")
+    if results:
+        os.makedirs(results, exist_ok=True)
+        with open(os.path.join(results, "daemon_jitter.json"), "w") as f:
+            json.dump(doc, f, indent=1)
+    names = [r["name"] for r in doc["latency"]]
+    assert names[0] == "bare C" and "daemon start" in names
+    if doc["client"]["fault"]:  # reported (the figures cover the stream up to it), not failed
+        print(f"warning: the daemon went to FAULT during the stream: {doc['client']['fault']}")

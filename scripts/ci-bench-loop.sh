@@ -1,0 +1,27 @@
+#!/usr/bin/env bash
+# CI: short runs of the loop-jitter benchmarks; prints their tables (issue 5, item 8).
+#   servo-rt bench loop    bare C loop vs the Python loop thread vs cyclictest
+#   servo-rt bench daemon  the real daemon loop while a client streams waypoints and polls
+#                          status, beside the bare loop and cyclictest (root: private netns)
+# Seconds: SERVO_RT_CI_BENCH_S (default 5 per scenario / of streaming). JSON and PNG go to
+# out/bench/ (BENCH_RESULTS). The figures are reported, never asserted: the exit status is
+# non-zero only if a benchmark could not run at all.
+set -uo pipefail
+cd "$(dirname "$0")/.."
+S=${SERVO_RT_CI_BENCH_S:-5}
+OUT=${BENCH_RESULTS:-out/bench}
+mkdir -p "$OUT"
+PY=.venv/bin/python
+rc=0
+echo "== servo-rt bench loop (${S} s per scenario) =="
+$PY -m servo_rt.cli.main bench loop --duration "$S" -q --json "$OUT/loop-jitter.json" \
+    --plot "$OUT/loop-jitter.png" || rc=1
+echo
+echo "== servo-rt bench daemon (${S} s streaming) =="
+if [ "$(id -u)" = 0 ]; then
+    $PY -m servo_rt.cli.main bench daemon --duration "$S" --idle 2 -q \
+        --json "$OUT/daemon-jitter.json" --plot "$OUT/daemon-jitter.png" || rc=1
+else
+    echo "skipped: needs root for a private network namespace (udp_multicast)"
+fi
+exit $rc

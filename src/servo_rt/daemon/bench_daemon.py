@@ -1,0 +1,764 @@
+"""``servo-rt bench daemon``: the jitter of the REAL daemon loop while a client streams.
+
+One invocation, one machine, side by side (issue 5, item 8 and its benchmark):
+
+1. **before**: the bare C ``clock_nanosleep`` loop (``srt_rt_bare_loop``) and cyclictest, each
+   for half of ``baseline_s``, at the daemon's period and SCHED_FIFO priority;
+2. **daemon**: the simulated drive (``servo-rt plant``, its own process) and the daemon (its own
+   process: :func:`serve` does what ``servo-rt run`` does -- config, bus, :class:`Daemon`,
+   :class:`ControlServer` -- and also keeps every tick's timing samples); this process is the
+   client: ``enable``, ``idle_s`` holding position with no client traffic, then ``duration_s``
+   of a continuous back-and-forth stream of ``append`` requests (singular and regular
+   waypoints, 4-periodic S S R R, one per request, kept ``lookahead_s`` ahead of the loop)
+   while a second connection polls ``status`` at ``status_hz``;
+3. **after**: bare C and cyclictest again for the other half.
+
+Before/after (not concurrent) because on a 2-CPU machine a second SCHED_FIFO loop would steal
+the CPU the daemon needs; split around the daemon phase so that a noisy minute of a shared VM
+weighs on both. The ratios to the bare loop of the same run are the result.
+
+The udp_multicast bus is only ever opened inside a private network namespace: when this
+process is not in one it re-runs itself in a fresh one (``unshare --net``, root), with only
+loopback and a multicast route on it. A SocketCAN configuration (vcan0 in the VM) runs as is.
+
+Figures of the daemon come from its per-tick samples, restricted to the streaming window
+(tick numbers taken from ``status`` right before the first and after the last append):
+
+* wake latency: deadline -> end of clock_nanosleep (C; what the bare loop and cyclictest
+  measure);
+* start latency: deadline -> the first Python line of the tick (the GIL re-acquired): the
+  latency the cycle really has, compared with the bare loop's wake latency for the goal;
+* GIL wait: start - wake of the same tick;
+* cycle: start to start; work: the tick's own time (bus I/O, C tick, telemetry ring).
+
+Each tick is also classified by what the control thread was doing at its deadline (an
+``append`` or a ``status`` request in flight, as seen from the client, or neither), which
+separates the cost of the client traffic from that of the cycle itself.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from servo_rt.daemon.rt import CpuDmaLatency, LatencyStats, RtSettings, unlock_memory
+from servo_rt.errors import InputError
+
+SOCKET_NAME = "bench-daemon.sock"
+
+
+# ================================================================== the daemon (child process)
+
+def serve(config: str | None, socket_path: str, samples_path: str, record_ticks: int,
+          priority: int | None = None, cpu: int | None = None,
+          switch_interval_s: float | None = None, control_priority: int = 0) -> int:
+    """``servo-rt run`` with per-tick timing samples, saved to ``samples_path`` (.npz) on exit.
+
+    Mirrors servo_rt.cli.cmd_run.run (config, bus, Daemon, ControlServer, SIGTERM -> controlled
+    stop) without sd_notify."""
+    import logging
+
+    from servo_rt.bus import netns_is_private, open_bus
+    from servo_rt.daemon.config import example_config_path, load_config
+    from servo_rt.daemon.runtime import Daemon, install_signal_handlers
+    from servo_rt.daemon.server import ControlServer
+
+    logging.basicConfig(level=logging.WARNING, stream=sys.stdout,
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    cfg = load_config(config or str(example_config_path()))
+    if cfg.bus.interface == "udp_multicast" and not netns_is_private():
+        raise InputError("bench daemon: udp_multicast only inside a private network namespace")
+    loop = cfg.loop
+    if priority is not None:
+        loop = replace(loop, rt_priority=priority)
+    if cpu is not None:
+        loop = replace(loop, cpu=cpu)
+    if switch_interval_s is not None:
+        loop = replace(loop, switch_interval_s=switch_interval_s)
+    cfg = replace(cfg, loop=loop, control=replace(cfg.control, socket=socket_path),
+                  telemetry=replace(cfg.telemetry, file=""))
+    bus = open_bus(replace(cfg.bus, allow_network=False).bus_config())
+    daemon = Daemon(cfg, bus, record_timing=record_ticks)
+    install_signal_handlers(daemon)
+    try:
+        daemon.start()
+        server = ControlServer(daemon, cfg.control.socket, mode=cfg.control.mode,
+                               max_line_bytes=cfg.control.max_line_bytes,
+                               max_clients=cfg.control.max_clients)
+        server.start()
+        if control_priority:
+            _control_thread_fifo(server, control_priority)
+        print("bench daemon: ready", flush=True)
+        try:
+            daemon.wait()
+        finally:
+            cpu_s = thread_cpu_seconds()
+            daemon.shutdown()
+            server.stop()
+    finally:
+        bus.shutdown()
+    lt = daemon.loop
+    assert lt is not None
+    L = lt.rtloop
+    np.savez(samples_path, wake=L.samples("wake"), start=L.samples("start"),
+             cycle=L.samples("cycle"), work=L.samples("work"),
+             start_ns=np.int64(L.cdata.start_ns), period_ns=np.int64(L.period_ns),
+             snapshot=json.dumps(L.snapshot()), warnings=json.dumps(lt.warnings),
+             counters=json.dumps(daemon.counters), thread_cpu_s=json.dumps(cpu_s),
+             bus=json.dumps(vars(daemon.link.cx.stats) if daemon.link.cx is not None else {}))
+    return 0
+
+
+def _control_thread_fifo(server: Any, priority: int) -> None:
+    """SCHED_FIFO for the control server's thread (an experiment of this benchmark: a control
+    thread preempted by ordinary processes while it holds the GIL stalls the loop)."""
+    th = getattr(server, "_thread", None)
+    tid = getattr(th, "native_id", None)
+    if tid is None:
+        print("bench daemon: warning: control thread not found; --control-priority ignored",
+              flush=True)
+        return
+    try:
+        os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
+    except OSError as exc:
+        print(f"bench daemon: warning: control thread SCHED_FIFO {priority} refused: {exc}",
+              flush=True)
+
+
+def thread_cpu_seconds() -> dict[str, float]:
+    """CPU time (user + system, s) of each thread of this process, by thread name."""
+    out: dict[str, float] = {}
+    tick = os.sysconf("SC_CLK_TCK")
+    names = {t.native_id: t.name for t in threading.enumerate()}
+    for task in Path("/proc/self/task").iterdir():
+        try:
+            stat = (task / "stat").read_text()
+        except OSError:
+            continue
+        name = names.get(int(task.name), stat[stat.index("(") + 1:stat.rindex(")")])
+        fields = stat[stat.rindex(")") + 2:].split()
+        out[name] = out.get(name, 0.0) + (int(fields[11]) + int(fields[12])) / tick
+    return out
+
+
+# ================================================================== the client (this process)
+
+def stream_waypoint(i: int, q0: float, amp: float, freq: float, dt: float) -> dict[str, Any]:
+    """Waypoint i of q(t) = q0 + amp * (1 - cos(2 pi f t)) at t = (i + 1) * dt: singular
+    (q only) for i % 4 in (0, 1), regular (q, v, a, j exact) for i % 4 in (2, 3)."""
+    w = 2 * math.pi * freq
+    t = (i + 1) * dt
+    c, s = math.cos(w * t), math.sin(w * t)
+    wp: dict[str, Any] = {"q": q0 + amp * (1 - c), "T": dt}
+    if i % 4 >= 2:
+        wp.update(v=amp * w * s, a=amp * w * w * c, j=-amp * w ** 3 * s)
+    return wp
+
+
+@dataclass
+class ClientLog:
+    """What the client did, in CLOCK_MONOTONIC ns (the daemon's clock)."""
+
+    appends: list[tuple[int, int]] = field(default_factory=list)   # (sent, replied)
+    statuses: list[tuple[int, int]] = field(default_factory=list)
+    errors: list[str] = field(default_factory=list)
+    starved_polls: int = 0
+    max_depth: int = 0
+    min_depth: int = 1 << 30
+    states: dict[str, int] = field(default_factory=dict)
+    fault: str | None = None
+    waypoints: int = 0
+
+
+def _status_poller(sock: str, hz: float, stop: threading.Event, log: ClientLog) -> None:
+    from servo_rt.daemon.client import ControlClient, ControlError
+
+    period = 1.0 / hz
+    with ControlClient(sock, timeout=5.0) as c:
+        nxt = time.monotonic()
+        while not stop.is_set():
+            t0 = time.monotonic_ns()
+            try:
+                st = c.status()
+            except ControlError as exc:
+                log.errors.append(f"status: {exc}")
+                break
+            log.statuses.append((t0, time.monotonic_ns()))
+            state = str(st.get("state"))
+            log.states[state] = log.states.get(state, 0) + 1
+            ax = next(iter(st.get("axes", {}).values()), {})
+            d = int(ax.get("queue_depth", 0))
+            log.max_depth = max(log.max_depth, d)
+            log.min_depth = min(log.min_depth, d)
+            if ax.get("starved"):
+                log.starved_polls += 1
+            if state == "FAULT":
+                log.fault = str(st.get("fault"))
+                stop.set()
+            nxt += period
+            stop.wait(max(0.0, nxt - time.monotonic()))
+
+
+def stream(sock: str, duration_s: float, *, status_hz: float = 20.0, dt: float = 0.05,
+           amp: float = 20.0, freq: float = 0.5, lookahead_s: float = 0.3) -> tuple[ClientLog,
+                                                                                     int, int]:
+    """Stream waypoints for ``duration_s`` (and poll status); (log, tick0, tick1) of the window.
+
+    ``amp`` rad on the axis' side (the example axis is motor side: 20 rad = 0.25 rad at the
+    link), ``freq`` Hz back and forth, one waypoint every ``dt`` s."""
+    from servo_rt.daemon.client import ControlClient, ControlError
+
+    log = ClientLog()
+    stop = threading.Event()
+    with ControlClient(sock, timeout=5.0) as c:
+        st = c.status()
+        q0 = float(next(iter(st["axes"].values()))["position"])
+        tick0 = int(st["loop"]["ticks"])
+        poller = threading.Thread(target=_status_poller, args=(sock, status_hz, stop, log),
+                                  name="status-poller", daemon=True)
+        if status_hz > 0:
+            poller.start()
+        t_start = time.monotonic()
+        t_end = t_start + duration_s
+        planned = t_start + 0.02  # the daemon starts a stream LEAD_S after the request
+        i = 0
+        try:
+            while not stop.is_set():
+                now = time.monotonic()
+                if now >= t_end:
+                    break
+                if dt > 0 and planned - now < lookahead_s:
+                    wp = stream_waypoint(i, q0, amp, freq, dt)
+                    t0 = time.monotonic_ns()
+                    try:
+                        c.request("append", waypoints=[wp], more=True)
+                    except ControlError as exc:
+                        log.errors.append(f"append {i}: {exc}")
+                        if exc.code in ("state", "connection", "timeout"):
+                            break
+                    log.appends.append((t0, time.monotonic_ns()))
+                    planned += dt
+                    i += 1
+                    continue
+                stop.wait(min(0.005, max(0.0, planned - lookahead_s - now)) if dt > 0 else
+                          t_end - now)
+        finally:
+            stop.set()
+            if poller.is_alive():
+                poller.join(10.0)
+        tick1 = int(c.status()["loop"]["ticks"])
+        log.waypoints = i
+        try:
+            c.stop()
+        except ControlError as exc:
+            log.errors.append(f"stop: {exc}")
+    return log, tick0, tick1
+
+
+# ================================================================== baselines
+
+def cyclictest_hist(period_s: float, n: int, priority: int) -> tuple[dict[int, int], int, float,
+                                                                     str]:
+    """({us: count}, samples above the histogram, max us, note) of one cyclictest run."""
+    exe = shutil.which("cyclictest")
+    if exe is None:
+        return {}, 0, math.nan, "not run: cyclictest not installed (apt-get install rt-tests)"
+    with tempfile.TemporaryDirectory(prefix="srt-ct-") as d:
+        js = Path(d) / "ct.json"
+        cmd = [exe, "-m", "-i", str(round(period_s * 1e6)), "-l", str(n), "-q",
+               "-h", "100000", f"--json={js}"]
+        if priority:
+            cmd[2:2] = ["-p", str(priority)]
+        try:
+            p = subprocess.run(cmd, capture_output=True, text=True, check=False,
+                               timeout=30 + 3 * n * period_s)
+        except subprocess.TimeoutExpired:
+            return {}, 0, math.nan, "not run: cyclictest timed out"
+        if p.returncode != 0 or not js.exists():
+            return {}, 0, math.nan, f"not run: cyclictest failed: {p.stderr.strip()[-300:]}"
+        t = json.loads(js.read_text())["thread"]["0"]
+    hist = {int(k): int(v) for k, v in t.get("histogram", {}).items() if int(v)}
+    over = max(0, int(t["cycles"]) - sum(hist.values()))
+    return hist, over, float(t["max"]), " ".join(Path(c).name for c in cmd[:1]) + " " + \
+        " ".join(c for c in cmd[1:] if not c.startswith("--json"))
+
+
+@dataclass
+class Row:
+    """One line of the table: a latency (or cycle) distribution, us."""
+
+    name: str
+    stats: LatencyStats
+    sched: str = ""
+    overruns: int | None = None
+    missed: int | None = None
+    note: str = ""
+    samples_ns: np.ndarray | None = None
+    hist: dict[int, int] | None = None
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"name": self.name, "sched": self.sched, "overruns": self.overruns,
+                "missed": self.missed, "note": self.note, "us": self.stats.as_dict()}
+
+
+def _stats(ns: np.ndarray) -> LatencyStats:
+    return LatencyStats.from_samples(np.asarray(ns, dtype=np.int64))
+
+
+# ================================================================== the report
+
+@dataclass
+class DaemonBenchReport:
+    period_s: float
+    duration_s: float
+    baseline_s: float
+    latency: list[Row]               # bare C, cyclictest, daemon wake, daemon start, ...
+    cycle: list[Row]                 # start-to-start: bare C, daemon
+    extra: list[Row]                 # GIL wait, work, by client activity
+    client: dict[str, Any]
+    daemon: dict[str, Any]
+    machine: dict[str, Any]
+    warnings: list[str] = field(default_factory=list)
+
+    def _row(self, name: str) -> Row | None:
+        return next((r for r in self.latency if r.name == name), None)
+
+    def ratios(self) -> dict[str, dict[str, float]]:
+        base = self._row("bare C")
+        out: dict[str, dict[str, float]] = {}
+        if base is None or base.stats.n == 0:
+            return out
+        b = base.stats
+        for r in self.latency:
+            if r is base or r.stats.n == 0:
+                continue
+            s = r.stats
+            out[r.name] = {"p50": _ratio(s.p50_us, b.p50_us), "p99": _ratio(s.p99_us, b.p99_us),
+                           "p99.9": _ratio(s.p999_us, b.p999_us),
+                           "max": _ratio(s.max_us, b.max_us)}
+        return out
+
+    def goal(self) -> tuple[float, bool]:
+        """(daemon start-latency p99 / bare C p99, within 1.5x)."""
+        r = self.ratios().get("daemon start", {}).get("p99", math.nan)
+        return r, bool(r <= 1.5)
+
+    def table(self) -> str:
+        hz = 1 / self.period_s
+        cl = self.client
+        head = (f"daemon loop jitter at {self.period_s * 1e6:g} us ({hz:g} Hz): "
+                f"{self.duration_s:g} s streaming ({cl.get('appends', 0)} appends "
+                f"{cl.get('append_hz', 0):.1f}/s, {cl.get('statuses', 0)} status "
+                f"{cl.get('status_hz', 0):.1f}/s), baselines {self.baseline_s / 2:g} s before + "
+                f"{self.baseline_s / 2:g} s after; us")
+        cols = (f"{'latency (deadline ->)':<28}{'sched':<15}{'n':>8}{'p50':>8}{'p99':>8}"
+                f"{'p99.9':>8}{'max':>9}{'overruns':>9}{'missed':>7}")
+        lines = [head, cols]
+
+        def line(r: Row) -> str:
+            s = r.stats
+            if s.n == 0:
+                return f"{r.name:<28}{r.note}"
+            ov = "" if r.overruns is None else str(r.overruns)
+            mi = "" if r.missed is None else str(r.missed)
+            return (f"{r.name:<28}{r.sched:<15}{s.n:>8}{s.p50_us:>8.0f}{s.p99_us:>8.0f}"
+                    f"{s.p999_us:>8.0f}{s.max_us:>9.0f}{ov:>9}{mi:>7}")
+
+        lines += [line(r) for r in self.latency]
+        lines.append(f"{'cycle (start to start)':<28}")
+        lines += [line(r) for r in self.cycle]
+        lines.append(f"{'daemon, per tick':<28}")
+        lines += [line(r) for r in self.extra]
+        lines.append("ratio to the bare C loop of this run (wake latency):")
+        for name, rr in self.ratios().items():
+            lines.append(f"  {name:<26}p50 {rr['p50']:.2f}x  p99 {rr['p99']:.2f}x  "
+                         f"p99.9 {rr['p99.9']:.2f}x  max {rr['max']:.2f}x")
+        g, ok = self.goal()
+        lines.append(f"goal: daemon start-latency p99 within 1.5x of the bare loop's: "
+                     f"{g:.2f}x -> {'met' if ok else 'NOT met'}")
+        d = self.daemon
+        lines.append(f"stream: {cl.get('waypoints', 0)} waypoints, queue depth "
+                     f"{cl.get('min_depth')}..{cl.get('max_depth')}, starved in "
+                     f"{cl.get('starved_polls', 0)} polls, states {cl.get('states')}, "
+                     f"errors {len(cl.get('errors', []))}"
+                     + (f", FAULT {cl['fault']}" if cl.get("fault") else ""))
+        lines.append(f"daemon: bus {d.get('bus')}, counters {d.get('counters')}")
+        lines.append(f"daemon: CPU s by thread over its life {d.get('thread_cpu_s')}; client "
+                     f"round trip ms: append {cl.get('append_rtt_ms')}, status "
+                     f"{cl.get('status_rtt_ms')}")
+        lines.append(f"machine: {self.machine}")
+        for w in self.warnings + list(d.get("warnings", [])):
+            lines.append(f"warning: {w}")
+        for e in cl.get("errors", [])[:5]:
+            lines.append(f"client error: {e}")
+        return "\n".join(lines)
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"period_s": self.period_s, "duration_s": self.duration_s,
+                "baseline_s": self.baseline_s,
+                "latency": [r.as_dict() for r in self.latency],
+                "cycle": [r.as_dict() for r in self.cycle],
+                "per_tick": [r.as_dict() for r in self.extra],
+                "ratios_to_bare": self.ratios(),
+                "goal": {"daemon_start_p99_ratio": self.goal()[0], "met": self.goal()[1],
+                         "limit": 1.5},
+                "client": self.client, "daemon": self.daemon, "machine": self.machine,
+                "warnings": self.warnings}
+
+    def write_json(self, path: str | Path) -> None:
+        from servo_rt.daemon.jitter import _json_default, _no_nan
+
+        Path(path).write_text(json.dumps(_no_nan(self.as_dict()), indent=1, allow_nan=False,
+                                         default=_json_default) + "\n")
+
+    def plot(self, path: str | Path) -> bool:
+        try:
+            import matplotlib
+
+            matplotlib.use("Agg")
+            import matplotlib.pyplot as plt
+        except ImportError:
+            return False
+        fig, (a1, a2) = plt.subplots(2, 1, figsize=(9, 8))
+        top = 4 * self.period_s * 1e6
+        bins = np.arange(0, top + 2, 2.0)
+        for r in self.latency:
+            if r.samples_ns is not None and r.samples_ns.size:
+                us = np.clip(r.samples_ns / 1e3, 0, top)
+                a1.hist(us, bins=bins, histtype="step", log=True,
+                        label=f"{r.name} (p99 {r.stats.p99_us:.0f} us)")
+            elif r.hist:
+                v = np.array(sorted(r.hist), dtype=float)
+                c = np.array([r.hist[int(x)] for x in v], dtype=float)
+                a1.hist(np.clip(v, 0, top), bins=bins, weights=c, histtype="step", log=True,
+                        label=f"{r.name} (p99 {r.stats.p99_us:.0f} us)")
+        a1.axvline(self.period_s * 1e6, color="k", ls=":", lw=1, label="one period")
+        a1.set_xlabel("latency after the deadline, us (last bin: everything above)")
+        a1.set_ylabel("ticks")
+        a1.set_title(f"servo-rt daemon loop at {self.period_s * 1e6:g} us, "
+                     f"{self.duration_s:g} s streaming")
+        a1.legend(fontsize=8)
+        cbins = np.arange(0, 2 * self.period_s * 1e6 + 2, 2.0)
+        for r in self.cycle:
+            if r.samples_ns is not None and r.samples_ns.size:
+                a2.hist(np.clip(r.samples_ns / 1e3, 0, cbins[-1]), bins=cbins, histtype="step",
+                        log=True, label=f"{r.name} (p99 {r.stats.p99_us:.0f} us)")
+        a2.set_xlabel("cycle time (start to start), us (last bin: everything above)")
+        a2.set_ylabel("ticks")
+        a2.legend(fontsize=8)
+        fig.tight_layout()
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        return True
+
+
+def _ratio(a: float, b: float) -> float:
+    if not (math.isfinite(a) and math.isfinite(b)) or b <= 0:
+        return math.nan
+    return a / b
+
+
+# ================================================================== the session (in the netns)
+
+def _spawn(argv: Sequence[str], log_path: Path) -> subprocess.Popen[bytes]:
+    f = open(log_path, "wb")  # noqa: SIM115 - closed with the process
+    try:
+        return subprocess.Popen(list(argv), stdout=f, stderr=subprocess.STDOUT)
+    finally:
+        f.close()
+
+
+def _end(p: subprocess.Popen[bytes] | None, sig: int = signal.SIGTERM,
+         timeout: float = 15.0) -> int | None:
+    if p is None or p.poll() is not None:
+        return None if p is None else p.returncode
+    p.send_signal(sig)
+    try:
+        return p.wait(timeout)
+    except subprocess.TimeoutExpired:
+        p.kill()
+        return p.wait(5.0)
+
+
+def _tail(path: Path, n: int = 15) -> str:
+    try:
+        return "\n".join(path.read_text(errors="replace").splitlines()[-n:])
+    except OSError:
+        return ""
+
+
+def _daemon_phase(work: Path, config: str | None, period_s: float, duration_s: float,
+                  idle_s: float, priority: int, cpu: int, plant_priority: int,
+                  status_hz: float, append_dt: float, switch_interval_s: float | None,
+                  control_priority: int, say: Callable[[str], None]) -> tuple[dict[str, Any],
+                                                                          ClientLog, int, int,
+                                                                          int]:
+    """Plant + daemon + client; the daemon's samples and the tick windows."""
+    from servo_rt.daemon.client import ControlClient
+    from servo_rt.daemon.config import example_config_path, load_config
+
+    cfg_path = config or str(example_config_path())
+    cfg = load_config(cfg_path)
+    if abs(cfg.loop.period_s - period_s) > 1e-12:
+        raise InputError(f"{cfg_path}: [loop].period_s = {cfg.loop.period_s:g} s, but the "
+                         f"benchmark runs at --period {period_s:g} s")
+    sock = str(work / SOCKET_NAME)
+    samples = work / "daemon-samples.npz"
+    record = int((idle_s + duration_s + 60.0) / period_s)
+    py = sys.executable
+    plant_cmd = [py, "-m", "servo_rt.cli.main", "plant", "--interface", str(cfg.bus.interface),
+                 "--channel", str(cfg.bus.channel), "--node-id", str(cfg.axes[0].node_id)]
+    plant_toml = Path(__file__).resolve().parents[1] / "data" / "plant-sim.toml"
+    if plant_toml.is_file():
+        plant_cmd += ["--config", str(plant_toml)]
+    if plant_priority:
+        plant_cmd += ["--rt-priority", str(plant_priority)]
+    daemon_cmd = [py, "-m", "servo_rt.daemon.bench_daemon", "serve", "--config", cfg_path,
+                  "--socket", sock, "--samples", str(samples), "--record", str(record),
+                  "--priority", str(priority), "--cpu", str(cpu)]
+    if switch_interval_s is not None:
+        daemon_cmd += ["--switch-interval", repr(switch_interval_s)]
+    if control_priority:
+        daemon_cmd += ["--control-priority", str(control_priority)]
+    plant = daemon = None
+    try:
+        say(f"daemon: starting the simulated drive and the daemon ({cfg.bus.interface} "
+            f"{cfg.bus.channel})")
+        plant = _spawn(plant_cmd, work / "plant.log")
+        time.sleep(1.0)
+        if plant.poll() is not None:
+            raise RuntimeError(f"servo-rt plant exited ({plant.returncode}):\n"
+                               f"{_tail(work / 'plant.log')}")
+        daemon = _spawn(daemon_cmd, work / "daemon.log")
+        deadline = time.monotonic() + 30.0
+        while not os.path.exists(sock):
+            if daemon.poll() is not None or time.monotonic() > deadline:
+                raise RuntimeError(f"the daemon did not come up ({daemon.poll()}):\n"
+                                   f"{_tail(work / 'daemon.log')}")
+            time.sleep(0.05)
+        with ControlClient(sock, timeout=5.0) as c:
+            c.enable()
+            idle0 = int(c.status()["loop"]["ticks"])
+        say(f"daemon: enabled, holding for {idle_s:g} s (no client traffic)")
+        time.sleep(idle_s)
+        say(f"daemon: streaming waypoints for {duration_s:g} s, status at {status_hz:g} Hz")
+        log, t0, t1 = stream(sock, duration_s, status_hz=status_hz, dt=append_dt)
+        time.sleep(0.5)
+        rc = _end(daemon)
+        daemon = None
+        if rc != 0:
+            raise RuntimeError(f"the daemon exited with {rc}:\n{_tail(work / 'daemon.log')}")
+    finally:
+        _end(daemon)
+        _end(plant)
+    z = np.load(samples)
+    data = {k: z[k] for k in z.files}
+    return data, log, idle0, t0, t1
+
+
+def _activity(data: dict[str, Any], log: ClientLog, lo: int, hi: int) -> dict[str, np.ndarray]:
+    """Masks over ticks lo..hi-1: deadline inside an append / status request, or neither."""
+    start, cycle = data["start"], data["cycle"]
+    n = len(start)
+    # absolute start times: tick 0 released deadline 0 (D_0 = start_ns)
+    s_abs = np.empty(n, dtype=np.int64)
+    s_abs[0] = int(data["start_ns"]) + int(start[0])
+    s_abs[1:] = s_abs[0] + np.cumsum(cycle[: n - 1])
+    dl = (s_abs - start)[lo:hi]
+
+    def inside(iv: list[tuple[int, int]]) -> np.ndarray:
+        m = np.zeros(hi - lo, dtype=bool)
+        if not iv:
+            return m
+        a = np.array(iv, dtype=np.int64)
+        i0 = np.searchsorted(dl, a[:, 0], "left")
+        i1 = np.searchsorted(dl, a[:, 1], "right")
+        for x, y in zip(i0, i1):
+            m[x:y] = True
+        return m
+
+    app = inside(log.appends)
+    st = inside(log.statuses)
+    return {"append": app, "status": st & ~app, "quiet": ~(app | st)}
+
+
+def run_session(period_s: float = 0.0005, duration_s: float = 30.0, *,
+                baseline_s: float | None = None, idle_s: float = 3.0, priority: int = 80,
+                cpu: int = -1, plant_priority: int = 70, status_hz: float = 20.0,
+                append_dt: float = 0.05, switch_interval_s: float | None = None,
+                control_priority: int = 0,
+                config: str | None = None, cyclictest: bool = True,
+                progress: Callable[[str], None] | None = None) -> DaemonBenchReport:
+    """The whole benchmark; must run where the configured bus may be opened (see module doc)."""
+    from servo_rt.daemon.jitter import _hist_stats, machine_info, run_bare
+
+    say = progress or (lambda s: None)
+    base_s = duration_s if baseline_s is None else baseline_s
+    n_half = max(1, round(base_s / 2 / period_s))
+    rt = RtSettings(priority=priority, cpu=cpu, mlockall=True)
+    warnings: list[str] = []
+    dma = CpuDmaLatency(0)  # as cyclictest does for itself: held for every phase alike
+    if dma.warning:
+        warnings.append(dma.warning)
+    bare_parts = []
+    ct: dict[int, int] = {}
+    ct_over, ct_max, ct_note = 0, -math.inf, ""
+    work = Path(tempfile.mkdtemp(prefix="srt-bench-daemon-"))
+    try:
+        for phase in ("before", "daemon", "after"):
+            if phase == "daemon":
+                data, log, idle0, t0, t1 = _daemon_phase(
+                    work, config, period_s, duration_s, idle_s, priority, cpu, plant_priority,
+                    status_hz, append_dt, switch_interval_s, control_priority, say)
+                continue
+            say(f"{phase}: bare C loop ({n_half} ticks)")
+            bare_parts.append(run_bare(period_s, n_half, rt))
+            unlock_memory()
+            if cyclictest:
+                say(f"{phase}: cyclictest ({n_half} ticks)")
+                h, o, mx, note = cyclictest_hist(period_s, n_half, priority)
+                for k, v in h.items():
+                    ct[k] = ct.get(k, 0) + v
+                ct_over += o
+                ct_max = max(ct_max, mx) if math.isfinite(mx) else ct_max
+                ct_note = note
+    finally:
+        dma.close()
+        shutil.rmtree(work, ignore_errors=True)
+    sched = bare_parts[0].sched
+    bare_wake = np.concatenate([p.samples_ns for p in bare_parts if p.samples_ns is not None])
+    bare_cycle = np.concatenate([_bare_cycle(p) for p in bare_parts])
+    rows = [Row("bare C", _stats(bare_wake), sched, sum(p.overruns for p in bare_parts),
+                sum(p.missed for p in bare_parts), samples_ns=bare_wake)]
+    if cyclictest:
+        if ct:
+            rows.append(Row("cyclictest", _hist_stats(ct, ct_over, ct_max),
+                            f"SCHED_FIFO {priority}" if priority else "SCHED_OTHER",
+                            note=ct_note, hist=ct))
+        else:
+            rows.append(Row("cyclictest", _stats(np.zeros(0)), note=ct_note))
+    lo, hi = t0, min(t1, len(data["wake"]))
+    wake, start = data["wake"][lo:hi], data["start"][lo:hi]
+    cyc = data["cycle"][max(0, lo - 1):hi - 1]  # cycle[i-1] is tick i's start - tick i-1's
+    wk = data["work"][lo:hi]
+    gil = start - wake
+    snap = json.loads(str(data["snapshot"]))
+    dsched = f"SCHED_FIFO {priority}" if priority and not json.loads(str(data["warnings"])) \
+        else "see warnings"
+    win_over = _overruns_in(cyc, period_s)
+    rows += [Row("daemon wake", _stats(wake), dsched, samples_ns=wake),
+             Row("daemon start", _stats(start), dsched, win_over[0], win_over[1],
+                 note="GIL included", samples_ns=start)]
+    idle_lo, idle_hi = idle0, t0
+    if idle_hi - idle_lo > 100:
+        istart = data["start"][idle_lo:idle_hi]
+        rows.append(Row("daemon start, idle client", _stats(istart), dsched,
+                        note="enabled, holding, no requests", samples_ns=istart))
+    cycles = [Row("bare C", _stats(bare_cycle), sched, samples_ns=bare_cycle),
+              Row("daemon", _stats(cyc), dsched, samples_ns=cyc)]
+    act = _activity(data, log, lo, hi)
+    extra = [Row("GIL wait (start - wake)", _stats(gil)), Row("work", _stats(wk))]
+    for key, label in (("append", "start, append in flight"), ("status", "start, status in flight"),
+                       ("quiet", "start, no request")):
+        m = act[key]
+        extra.append(Row(label, _stats(start[m]), note="no ticks"))
+    for key, label in (("append", "work, append in flight"), ("quiet", "work, no request")):
+        extra.append(Row(label, _stats(wk[act[key]]), note="no ticks"))
+    wall = duration_s
+    client = {"appends": len(log.appends), "statuses": len(log.statuses),
+              "append_hz": len(log.appends) / wall, "status_hz": len(log.statuses) / wall,
+              "waypoints": log.waypoints, "starved_polls": log.starved_polls,
+              "min_depth": log.min_depth if log.statuses else None,
+              "max_depth": log.max_depth, "states": log.states, "fault": log.fault,
+              "errors": log.errors,
+              "append_rtt_ms": _rtt(log.appends), "status_rtt_ms": _rtt(log.statuses)}
+    daemon = {"ticks_window": hi - lo, "snapshot_since_start": snap,
+              "counters": json.loads(str(data["counters"])), "bus": json.loads(str(data["bus"])),
+              "thread_cpu_s": json.loads(str(data["thread_cpu_s"])),
+              "warnings": json.loads(str(data["warnings"]))}
+    machine = machine_info()
+    machine["cpu_dma_latency"] = "held at 0 us" if dma.warning is None else "not held"
+    for p in bare_parts:
+        warnings += [w for w in p.warnings if w not in warnings]
+    return DaemonBenchReport(period_s, duration_s, base_s, rows, cycles, extra, client, daemon,
+                             machine, warnings)
+
+
+def _rtt(iv: list[tuple[int, int]]) -> dict[str, float]:
+    if not iv:
+        return {}
+    d = np.array([b - a for a, b in iv], dtype=np.float64) / 1e6
+    return {"p50": round(float(np.median(d)), 3), "p99": round(float(np.quantile(d, 0.99)), 3),
+            "max": round(float(d.max()), 3)}
+
+
+def _bare_cycle(p: Any) -> np.ndarray:
+    """Start-to-start (wake to wake) samples of one bare-loop run."""
+    x = p.cycle_samples_ns
+    return np.asarray(x if x is not None else np.zeros(0), dtype=np.int64)
+
+
+def _overruns_in(cycle_ns: np.ndarray, period_s: float) -> tuple[int, int]:
+    """(ticks that came later than one period after the previous, deadlines skipped)."""
+    per = period_s * 1e9
+    late = cycle_ns > 1.5 * per
+    skipped = np.maximum(np.round(cycle_ns / per) - 1, 0)
+    return int(late.sum()), int(skipped.sum())
+
+
+# ================================================================== entry points
+
+def in_private_netns() -> bool:
+    from servo_rt.bus import netns_is_private
+
+    return netns_is_private()
+
+
+def needs_netns(config: str | None) -> bool:
+    from servo_rt.daemon.config import example_config_path, load_config
+
+    cfg = load_config(config or str(example_config_path()))
+    return cfg.bus.interface == "udp_multicast"
+
+
+def session_argv(args: Sequence[str]) -> list[str]:
+    """The command that runs ``servo-rt bench daemon ARGS`` inside a fresh private netns."""
+    from servo_rt.bus.netns import netns_command
+
+    return netns_command([sys.executable, "-m", "servo_rt.cli.main", "bench", "daemon",
+                          *args])
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m servo_rt.daemon.bench_daemon")
+    sub = ap.add_subparsers(dest="what", required=True)
+    s = sub.add_parser("serve", help="the daemon with per-tick timing samples (internal)")
+    s.add_argument("--config")
+    s.add_argument("--socket", required=True)
+    s.add_argument("--samples", required=True)
+    s.add_argument("--record", type=int, required=True)
+    s.add_argument("--priority", type=int)
+    s.add_argument("--cpu", type=int)
+    s.add_argument("--switch-interval", type=float)
+    s.add_argument("--control-priority", type=int, default=0)
+    a = ap.parse_args(argv)
+    return serve(a.config, a.socket, a.samples, a.record, a.priority, a.cpu, a.switch_interval,
+                 a.control_priority)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
