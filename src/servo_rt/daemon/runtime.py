@@ -37,7 +37,7 @@ from servo_rt.daemon.drive_link import CW_ENABLE, CW_QUICK_STOP, CW_SHUTDOWN, Dr
 from servo_rt.daemon.loop import LoopThread
 from servo_rt.daemon.protocol import Limits, Waypoint
 from servo_rt.daemon.recorder import Recorder
-from servo_rt.daemon.rt import RtSettings
+from servo_rt.daemon.rt import CpuDmaLatency, RtSettings
 from servo_rt.daemon.sdnotify import LoopWatchdog, SdNotifier
 from servo_rt.daemon.state import CommandRefused, FaultReason, State, StateMachine
 from servo_rt.daemon.telemetry import TelemetryRing
@@ -124,6 +124,7 @@ class Daemon:
         self._plan_end: tuple[float, tuple[float, float, float, float]] | None = None
         self._plan_gen = 0
         self.loop: LoopThread | None = None
+        self._dma: CpuDmaLatency | None = None
         self._shutdown = threading.Event()
 
     # ================================================================ Controller (control thread)
@@ -521,6 +522,8 @@ class Daemon:
     # ================================================================ life cycle (main thread)
     def start(self, *, boot_timeout: float = 6.0) -> None:
         lp = self.cfg.loop
+        # no deep C-states while the loop runs (as cyclictest does); a warning if not permitted
+        self._dma = CpuDmaLatency(0) if lp.rt_priority else None
         scaling = self.link.boot(boot_timeout)
         log.info("drive %d booted: %d counts/rev, gear %g, rated torque %g N*m",
                  self.ax_cfg.node_id, scaling.counts_per_rev, scaling.gear_ratio,
@@ -567,6 +570,8 @@ class Daemon:
             self.loop.stop()
             self.loop.join(5.0)
         self.link.close()
+        if self._dma is not None:
+            self._dma.close()
         if self.recorder is not None:
             path = self.recorder.save()
             log.info("telemetry written to %s", path)
