@@ -35,3 +35,24 @@ def test_drive_port_takes_gear_and_encoder_from_the_drive():
         drive_port("hd_arm", {"N": 80}, Cfg(gear_motor_revs=100))
     with pytest.raises(InputError, match="J_l"):
         drive_port("hd_arm", {"Jl": 0.1}, Cfg())
+
+
+def test_one_plant_file_serves_the_drive_and_the_simulator() -> None:
+    """[plant.params] (the sim layout) and inline [plant] keys give the same drive plant."""
+    from servo_rt.drive.config import DriveConfig
+    from servo_rt.drive.process import make_plant
+    from servo_rt.errors import InputError
+
+    base = {"drive": {"encoder_counts": 65536, "gear_motor_revs": 80}}
+    nested = DriveConfig.from_mapping({**base, "plant": {"model": "hd_arm", "substeps": 2,
+                                                         "params": {"J_l": 0.12}}})
+    inline = DriveConfig.from_mapping({**base, "plant": {"model": "hd_arm", "substeps": 2,
+                                                         "J_l": 0.12}})
+    a, b = make_plant(nested), make_plant(inline)
+    for _ in range(50):
+        ma, mb = a.step(0.3, 0.0005), b.step(0.3, 0.0005)
+    assert ma == mb and ma.motor_q != 0.0
+    both = DriveConfig.from_mapping({**base, "plant": {"model": "hd_arm", "J_l": 0.1,
+                                                       "params": {"J_l": 0.12}}})
+    with pytest.raises(InputError, match="J_l: given both"):
+        make_plant(both)

@@ -52,8 +52,10 @@ def run(args: argparse.Namespace) -> int:
         params, substeps = plant_from_table(doc, str(args.config))
         pid = default_pid(params)
         for key in doc:
-            if key not in ("plant", "pid"):
-                raise InputError(f"{args.config}: unknown table [{key}] (valid: plant, pid)")
+            # [drive]: the simulated drive's CAN objects (servo-rt plant), not used here
+            if key not in ("plant", "pid", "drive"):
+                raise InputError(f"{args.config}: unknown table [{key}] (valid: plant, pid, "
+                                 "drive)")
         if "pid" in doc:
             pid = pid_from_table(doc["pid"], str(args.config), pid)
     else:

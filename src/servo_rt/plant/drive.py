@@ -1,7 +1,8 @@
 """Adapter of the C plant models to the simulated drive (servo_rt.drive.plant_port.PlantPort).
 
 ``servo-rt plant --config plant.toml`` with ``[plant] model = "hd_arm"`` (or "two_mass",
-"spong") and the model's parameters in the same table (plus ``substeps``).  For the HD
+"spong"), ``substeps``, and the model's parameters in ``[plant.params]`` (the layout of
+``servo-rt sim --config``, so one file serves both) or directly in ``[plant]``.  For the HD
 arm the gear ratio N and the encoder resolution default to the drive's own objects
 (0x6091 gear ratio, 0x608F encoder counts); giving them in [plant] with different values
 is an error, since the drive would then scale positions wrongly.
@@ -40,6 +41,14 @@ class PlantDrivePort:
 
 def drive_port(model: str, params: dict[str, Any], cfg: Any) -> PlantDrivePort:
     values = dict(params)
+    nested = values.pop("params", None)  # the layout of `servo-rt sim`: [plant.params]
+    if nested is not None:
+        if not isinstance(nested, dict):
+            raise InputError("plant.params: must be a table")
+        dup = sorted(set(nested) & set(values) - {"substeps"})
+        if dup:
+            raise InputError(f"plant.{dup[0]}: given both in [plant] and in [plant.params]")
+        values.update(nested)
     substeps = values.pop("substeps", 4)
     if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
         raise InputError(f"plant.substeps: must be an integer >= 1, got {substeps!r}")
