@@ -42,6 +42,8 @@ int srt_sim_run(srt_axis *ax, srt_plant *plant, srt_sim_cfg *cfg, double t0, uin
     if (!(cfg->link_scale > 0.0) || !isfinite(cfg->link_scale)) return SRT_E_ARG;
     if (!isfinite(cfg->grav_tau) || !isfinite(cfg->grav_scale) || !isfinite(cfg->grav_shift))
         return SRT_E_ARG;
+    if (!(cfg->tau_quantum >= 0.0) || !isfinite(cfg->tau_quantum)) return SRT_E_ARG;
+    const double quantum = cfg->tau_quantum;
     const int gravity = cfg->grav_tau != 0.0 || cfg->grav_shift != 0.0;
     plant->t = t0;
     srt_plant_meas m;
@@ -54,7 +56,10 @@ int srt_sim_run(srt_axis *ax, srt_plant *plant, srt_sim_cfg *cfg, double t0, uin
         const double meas = cfg->feedback == SRT_FB_MOTOR ? m.motor_q : cfg->link_scale * m.link_q;
         rc = gravity ? tick_gravity(ax, cfg, t, meas, &o) : srt_axis_tick(ax, t, meas, &o);
         if (rc < 0) return rc;
-        const double tau_apply = cfg->delay ? tau_prev : o.tau;
+        double tau_apply = cfg->delay ? tau_prev : o.tau;
+        /* as the drive: per mille of the rated torque, round to nearest (ties to even, like
+           Python's round() in servo_rt.cia402.units), then back to N*m */
+        if (quantum > 0.0) tau_apply = nearbyint(tau_apply / quantum) * quantum;
         tau_prev = o.tau;
         put(out->t, i, t);
         put(out->ref_q, i, o.ref.q);

@@ -6,6 +6,10 @@
  * applied from t_{i+1} (a synchronous CANopen drive latches it at the next SYNC);
  * the first period then applies cfg->tau_pending (0 N*m at the start).
  *
+ * Torque quantisation: with tau_quantum > 0 the torque handed to the plant is
+ * tau_quantum * nearbyint(tau / tau_quantum) (after the delay, before the plant's own
+ * limit); tau[] keeps the command, tau_applied[] what the plant applied.
+ *
  * Feedback: SRT_FB_MOTOR uses the motor encoder (motor side rad, quantised as the
  * plant's encoder is); SRT_FB_LINK uses the link angle times link_scale.
  * `link_scale` converts the link angle into the reference's units (N for the
@@ -31,6 +35,9 @@ typedef struct srt_sim_cfg {
     double grav_shift;   /* reference units per unit of sin(): motor-consistent shift */
     double tau_pending;  /* N*m, in/out: command latched for the next period (delay = 1);
                             set 0 before the first call, keep it between chunked calls */
+    double tau_quantum;  /* N*m, >= 0: the applied torque is rounded to the nearest multiple
+                            (ties to even), as a CiA 402 drive rounds its target torque
+                            0x6071 to per mille of the rated torque 0x6076 (0: off) */
 } srt_sim_cfg;
 
 /* Caller-provided output arrays of length n (any may be NULL). */

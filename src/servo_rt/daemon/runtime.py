@@ -425,6 +425,9 @@ class Daemon:
             self._fault(FaultReason.INTERNAL, f"stop: srt_queue_push returned {rc}")
 
     def cycle(self, k: int, t: float) -> None:
+        if self.link.fastio is not None:   # SocketCAN: the C fast path (_cycle_fast)
+            self._cycle_fast(k, t)
+            return
         self._k = k
         self.t_now = t
         self._drain_inbox(t)
@@ -500,6 +503,92 @@ class Daemon:
             cw = CW_SHUTDOWN
         self._cw = cw
         link.command(cw, tau)
+        self.ring.push(k, t, out.ref.q, self.meas, out.error, tau, out.status)
+        if self.recorder is not None:
+            self.recorder.push(k, t, out, self.meas, tau, s.link_acc, s.link_q,
+                               self.sm.state, s.fresh)
+
+    # ---------------------------------------------------------------- C fast path (SocketCAN)
+    def _cycle_fast(self, k: int, t: float) -> None:
+        """:meth:`cycle` with read, C tick, RPDO1 and SYNC in ONE C call (servo_rt.daemon.
+        fastpath, csrc/canio.c): the same decisions, but the controlword of a state walk comes
+        from the previous tick's statusword, and the guards that zero the torque in the tick
+        they trip run in C (EMCY/heartbeat zero it from the next tick). The bookkeeping
+        follows once the frames are out."""
+        self._k = k
+        self.t_now = t
+        self._drain_inbox(t)
+        link = self.link
+        fio = link.fastio
+        assert fio is not None
+        state0 = self.sm.state
+        sw_prev = link.sample.statusword
+        run = state0 in (State.ENABLED, State.MOVING) or (state0 is State.STOPPING
+                                                           and not self._stop_quick)
+        if run:
+            cw_idle = link.controlword_towards(sw_prev, DriveState.OPERATION_ENABLED, self._cw)
+        elif state0 is State.STOPPING:
+            cw_idle = CW_QUICK_STOP
+        elif state0 is State.IDLE:
+            cw_idle = link.controlword_towards(sw_prev, DriveState.READY_TO_SWITCH_ON, self._cw)
+        else:
+            cw_idle = CW_SHUTDOWN
+        r = fio.cycle(self.axis, t, run, self.drive_enabled, cw_idle)   # frames are out
+        s = link.sample
+        self.meas = r.position
+        self.missing = r.missing
+        if r.fresh:
+            self.feedback_seen = True
+        elif self.feedback_seen:
+            self.counters["feedback_missing"] += 1
+            if self.missing >= self.feedback_timeout:
+                self._fault(FaultReason.FEEDBACK_LOST, f"no TPDO for {self.missing} ticks")
+        if k % 8 == 0:
+            codes = link.new_emcy()
+            if codes:
+                self._fault(FaultReason.EMCY, f"EMCY {', '.join(codes)} from node "
+                                              f"{self.ax_cfg.node_id}")
+            if link.heartbeat_lost():
+                self._fault(FaultReason.HEARTBEAT_LOST, f"no heartbeat from node "
+                                                        f"{self.ax_cfg.node_id} within "
+                                                        f"{self.ax_cfg.heartbeat_timeout_s:g} s")
+        dstate = link.drive_state()
+        state = self.sm.state
+        if link.drive_fault() and state is not State.FAULT and state is not State.IDLE:
+            self._fault(FaultReason.DRIVE_FAULT, f"drive statusword 0x{s.statusword:04X} "
+                                                 f"(fault bit)")
+            state = State.FAULT
+        out = self.axis.out
+        tau = out.tau if r.ticked and r.guard == 0 else 0.0   # what went out (N*m)
+        if r.ticked:
+            if r.engaged_now:
+                self._pending = None
+                self.drive_enabled = True
+            rc = r.tick_rc
+            if rc < 0:
+                self._fault(FaultReason.INTERNAL, f"srt_axis_tick returned {rc}")
+            else:
+                self._guards(out)
+                if r.guard == lib.SRT_CAN_GUARD_NAN:
+                    self._fault(FaultReason.INTERNAL, f"torque {out.tau!r} N*m not finite")
+                self.starved = rc == lib.SRT_STARVED
+                if (rc == lib.SRT_HOLD and out.depth == 0 and self._pending is None
+                        and not self.inbox):
+                    if state is State.MOVING:
+                        self.sm.motion_done()
+                    elif state is State.STOPPING:
+                        self.sm.stopped()
+        elif not run and state0 is State.STOPPING:   # quick stop: the drive ramps down
+            self.drive_enabled = False
+            if state is State.STOPPING and dstate in (DriveState.SWITCH_ON_DISABLED,
+                                                       DriveState.READY_TO_SWITCH_ON):
+                self._stop_quick = False
+                self.sm.stopped()
+        elif not run:
+            self.drive_enabled = False
+        if self.sm.state is State.FAULT:
+            self.drive_enabled = False
+        self._cw = r.controlword
         self.ring.push(k, t, out.ref.q, self.meas, out.error, tau, out.status)
         if self.recorder is not None:
             self.recorder.push(k, t, out, self.meas, tau, s.link_acc, s.link_q,

@@ -87,10 +87,15 @@ def _ptr(arr: np.ndarray, ctype: str = "double *"):
 
 def simulate(plant: Plant, axis: Axis, table: SegmentTable | None, duration: float, *,
              dt: float = 0.0005, delay: int = 0, feedback: str = "motor",
-             gravity: GravityFF | None = None, t0: float = 0.0) -> SimResult:
+             gravity: GravityFF | None = None, t0: float = 0.0,
+             tau_quantum: float = 0.0) -> SimResult:
     """Run ``round(duration/dt)`` control periods from t0 with the segments of ``table``
     queued on ``axis`` (fed in chunks if the table exceeds the queue).  The plant keeps
-    its state (set it beforehand) and its time is set to t0."""
+    its state (set it beforehand) and its time is set to t0.
+
+    ``tau_quantum`` (N*m, 0 = off): the applied torque is rounded to the nearest multiple
+    (ties to even) as a CiA 402 drive in CST does with its target torque 0x6071, given in
+    per mille of the rated torque: pass ``rated_torque_nm / 1000`` to reproduce it."""
     if not (math.isfinite(duration) and duration > 0):
         raise InputError(f"simulation duration: must be > 0 s, got {duration!r}")
     if not (math.isfinite(dt) and dt > 0):
@@ -99,12 +104,16 @@ def simulate(plant: Plant, axis: Axis, table: SegmentTable | None, duration: flo
         raise InputError(f"simulation delay: 0 or 1 control period, got {delay!r}")
     if feedback not in ("motor", "link"):
         raise InputError(f"simulation feedback: 'motor' or 'link', got {feedback!r}")
+    if not (math.isfinite(tau_quantum) and tau_quantum >= 0):
+        raise InputError(f"simulation tau_quantum: must be >= 0 N*m (0: off), got "
+                         f"{tau_quantum!r}")
     n = round(duration / dt)
     cfg = ffi.new("srt_sim_cfg *")
     cfg.dt = dt
     cfg.delay = delay
     cfg.feedback = lib.SRT_FB_MOTOR if feedback == "motor" else lib.SRT_FB_LINK
     cfg.link_scale = plant.link_scale
+    cfg.tau_quantum = tau_quantum
     g = gravity or GravityFF(0.0, 0.0, 0.0)
     cfg.grav_tau, cfg.grav_scale, cfg.grav_shift = g.tau, g.scale, g.shift
 

@@ -1,0 +1,115 @@
+"""The servo daemon end to end over real SocketCAN vcan0 in ONE virtme-ng VM boot (hil/vm.py).
+
+Inside the VM (``python tests/e2e/daemon_helpers.py --out DIR``, :func:`daemon_helpers.vm_guest`)
+the simulated drive ``servo-rt plant --interface socketcan --channel vcan0 --log drive.csv`` and
+the daemon ``servo-rt run`` (the example configuration with VM_OVERRIDES: vcan0, a 10 ms
+period because the VM runs code ~30x slower, wall-time timeouts scaled up, PID gains for a
+10 ms loop) run as two processes; ``servo-rt ctl enable`` and ``servo-rt ctl move 40:2`` drive
+it, then SIGTERM. Checked here: the move completed (ENABLED, no fault), the drive's logged
+position settled on the target, the daemon exited 0 with the drive disabled, and the candump
+log: one SYNC, one RPDO1 and one TPDO1 per tick, no EMCY. The candump log is kept in
+``<repo>/out/hil/candump-daemon-vm.log``, the run's files in ``<repo>/out/hil/daemon-vm/``
+(``out/`` is git-ignored). Needs root, vng, qemu and a /boot kernel: skipped otherwise.
+"""
+from __future__ import annotations
+
+import json
+import re
+import shutil
+import sys
+from collections import Counter
+from pathlib import Path
+from typing import Any
+
+import pytest
+from vm import run_in_vm, vm_available
+
+import servo_rt
+from servo_rt.drive.process import read_step_log
+
+from .daemon_helpers import RAD_PER_COUNT, VM_HOLD_S, VM_MOVE
+
+REPO = Path(__file__).resolve().parents[2]
+GUEST = Path(__file__).with_name("daemon_helpers.py")
+KEEP = REPO / "out" / "hil"
+NAME = "daemon-vm"
+VM_TIMEOUT = 600.0          # s: boot + run + teardown, a bound only
+# Settled position at a 10 ms period: the offline simulator of the same loop (5 Hz PID, one
+# period of delay, per mille torque steps) is within ~500 counts 1 s after the move and still
+# converging on the integral: 0.05 rad motor side (= 520 counts, 6e-4 rad at the link).
+POS_TOL_RAD = 0.05
+
+_ok, _why = vm_available()
+_LINE = re.compile(r"^\((\d+\.\d+)\) (\S+) ([0-9A-F]{3})#([0-9A-F]*)$")
+
+
+def _keep(rwdir: Path, run: Path, guest_output: str) -> Path:
+    keep = KEEP / NAME
+    shutil.rmtree(keep, ignore_errors=True)
+    keep.mkdir(parents=True, exist_ok=True)
+    log = KEEP / f"candump-{NAME}.log"
+    if (rwdir / "candump.log").exists():
+        shutil.copyfile(rwdir / "candump.log", log)
+    for p in run.rglob("*"):
+        if p.is_file():
+            shutil.copyfile(p, keep / p.name)
+    (keep / "guest-output.txt").write_text(guest_output)
+    return log
+
+
+@pytest.mark.vm
+@pytest.mark.slow
+@pytest.mark.skipif(not _ok, reason=_why)
+def test_daemon_ctl_move_over_vcan0_in_one_vm(tmp_path: Path) -> None:
+    out = tmp_path / "guest"
+    env = {
+        "PATH": f"{Path(sys.executable).parent}:/usr/sbin:/usr/bin:/sbin:/bin",
+        "PYTHONPATH": str(Path(servo_rt.__file__).resolve().parents[1]),
+        "PYTHONDONTWRITEBYTECODE": "1",
+        "PYTHONUNBUFFERED": "1",
+    }
+    r = run_in_vm([sys.executable, str(GUEST), "--out", str(out)], rwdir=tmp_path,
+                  timeout=VM_TIMEOUT, env=env, cwd=tmp_path)
+    output = f"exit {r.returncode} after {r.duration:.1f} s\n--- stdout\n{r.stdout}\n" \
+             f"--- stderr\n{r.stderr}"
+    log = _keep(tmp_path, out, output)
+    res_file = out / "result.json"
+    assert res_file.exists(), output[-4000:]
+    res: dict[str, Any] = json.loads(res_file.read_text())
+    daemon_out = (out / "run" / "daemon.out").read_text() if (out / "run" / "daemon.out").exists() \
+        else ""
+    assert res["errors"] == [] and r.returncode == 0, (res["errors"], daemon_out[-3000:])
+    assert res["after_move"]["state"] == "ENABLED", res["after_move"]
+    st = res["status"]
+    assert st["state"] == "ENABLED" and st["fault"] is None, st
+    assert st["t"] >= res["move"]["t_end"] + VM_HOLD_S
+    assert res["daemon_rc"] == 0 and res["plant_rc"] == 0
+
+    rows = read_step_log(out / "run" / "drive.csv")
+    enabled = [i for i, x in enumerate(rows) if x["state"] == "OPERATION_ENABLED"]
+    assert enabled and rows[-1]["state"] != "OPERATION_ENABLED"      # disabled at the end
+    q_t, _ = VM_MOVE
+    last = rows[enabled[-1]]
+    err = last["motor_q"] - q_t
+    print(f"\nVM: {r.duration:.0f} s; final position {err:+.4g} rad ({err / RAD_PER_COUNT:+.0f} "
+          f"counts) motor side; loop {st['loop'].get('ticks')} ticks, overruns "
+          f"{st['loop'].get('overruns')}; counters {st['counters']}")
+    assert abs(err) <= POS_TOL_RAD
+
+    # candump: the cyclic exchange over vcan0
+    frames = []
+    for ln in r.candump_lines():
+        m = _LINE.match(ln.strip())
+        assert m, f"unexpected candump line {ln!r}"
+        frames.append((int(m.group(3), 16), bytes.fromhex(m.group(4))))
+    assert log.exists()
+    count = Counter(cob for cob, _ in frames)
+    n = len(rows)                              # SYNCs the drive consumed (one step each)
+    print(f"candump: {count[0x080]} SYNC, {count[0x201]} RPDO1, {count[0x181]} TPDO1 for {n} "
+          f"drive steps")
+    # candump in the emulated VM drops frames under load (measured: 9616 SYNC and 9886 RPDO1
+    # logged for 10703 steps), so the log shows the cyclic exchange, not every frame
+    assert n // 2 < count[0x080] <= n
+    assert count[0x201] > n // 2 and count[0x181] > n // 2
+    emcy = [d.hex() for cob, d in frames if cob == 0x081 and d[:2] != b"\x00\x00"]
+    assert emcy == [], emcy
