@@ -268,3 +268,15 @@ def test_real_plant_model_is_wired_in_and_deterministic() -> None:
     a = run()
     assert a == run()
     assert a[-1][0] > 0.0 and any(abs(x[2]) > 0 for x in a)    # moved, accelerometer live
+
+
+
+def test_heartbeat_due_is_the_heartbeat_part_of_poll() -> None:
+    """The receive loop asks for due heartbeats between frames (a busy bus must not starve
+    them): heartbeat_due gives exactly poll's heartbeat, at the 0x1017 interval."""
+    r = Rig()
+    r.now = 0.1
+    assert r.d.heartbeat_due(r.now) == [(0x701, b"\x7f")]
+    assert r.d.heartbeat_due(r.now + 0.05) == []          # 0x1017 = 100 ms
+    assert r.d.poll(r.now + 0.05) == []
+    assert r.d.heartbeat_due(r.now + 0.1) == [(0x701, b"\x7f")]

@@ -245,7 +245,9 @@ def test_sigterm_mid_move_is_a_controlled_stop(tmp_path: Path) -> None:
     assert np.abs(a[seg]).max() <= lim_a * 1.001
     assert da.max() <= lim_j * 1.001
     assert v[i1 + 1] == 0.0 and a[i1 + 1] == 0.0
-    assert np.all(np.diff(np.sign(v[i0:i1 + 2])) <= 0), "ramps to 0 without reversing"
+    vs = v[i0:i1 + 2]
+    vs = np.where(np.abs(vs) <= 1e-9 * np.abs(vs).max(), 0.0, vs)   # round-off at the end
+    assert np.all(np.diff(np.sign(vs)) <= 0), "ramps to 0 without reversing"
     # the drive: enabled through the stop, disabled at the end
     enabled = np.where(drv["state"] == "OPERATION_ENABLED")[0]
     assert enabled[-1] >= i1     # drive row i = recording row i: one SYNC per tick run

@@ -104,6 +104,11 @@ def run_drive(bus: can.BusABC, drive: SimulatedDrive, stop: threading.Event,
                 _send(bus, drive.handle(msg.arbitration_id, bytes(msg.data), clock()))
             else:
                 drive.stats.frames_dropped += 1
+            # a steady stream of frames must not starve the heartbeat (SYNC loss is still
+            # judged only once the queue is empty, below)
+            hb = drive.heartbeat_due(clock())
+            if hb:
+                _send(bus, hb)
             try:
                 msg = bus.recv(0.0)
             except can.CanError:

@@ -457,16 +457,21 @@ class SimulatedDrive:
         return out + self._drain_emcy()
 
     # ------------------------------------------------------------------ time
+    def heartbeat_due(self, now: float) -> list[Frame]:
+        """The heartbeat frame if one is due (0x1017), else nothing."""
+        if self.nmt == f.NmtState.BOOTUP:
+            return []
+        hb_ms = int(self.od.get(o.PRODUCER_HEARTBEAT))
+        if hb_ms and (self._last_hb is None or now - self._last_hb >= hb_ms * 1e-3):
+            self._last_hb = now
+            return [(f.COB_HEARTBEAT + self.node_id, f.encode_heartbeat(self.nmt))]
+        return []
+
     def poll(self, now: float) -> list[Frame]:
         """Wall-time duties: heartbeat production, SYNC loss watchdog."""
-        out: list[Frame] = []
         if self.nmt == f.NmtState.BOOTUP:
-            return out
-        hb_ms = int(self.od.get(o.PRODUCER_HEARTBEAT))
-        if hb_ms:
-            if self._last_hb is None or now - self._last_hb >= hb_ms * 1e-3:
-                self._last_hb = now
-                out.append((f.COB_HEARTBEAT + self.node_id, f.encode_heartbeat(self.nmt)))
+            return []
+        out = self.heartbeat_due(now)
         timeout_us = int(self.od.get(o.SYNC_TIMEOUT))
         if timeout_us and self._torque_on and self.nmt == f.NmtState.OPERATIONAL:
             if self._sync_ref is None:
