@@ -13,5 +13,6 @@
 #include "plant_cdef.h"
 #include "rtloop_cdef.h"
 #include "sim_cdef.h"
+#include "canio_cdef.h"
 
 #endif

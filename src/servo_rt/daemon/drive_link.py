@@ -22,6 +22,7 @@ from servo_rt.cia402.drive_control import AxisSetup, Cia402Axis
 from servo_rt.cia402.statemachine import SW, State, controlword_for, state_from_statusword
 from servo_rt.cia402.units import Scaling
 from servo_rt.daemon.config import AxisSection, DaemonConfig
+from servo_rt.daemon.fastpath import FastLink, attach_fast_path
 from servo_rt.errors import InputError
 
 log = logging.getLogger("servo_rt.daemon")
@@ -46,7 +47,8 @@ class Sample:
 class DriveLink:
     """The CAN side of one axis: set-up by SDO, then SYNC -> TPDOs -> RPDO each tick."""
 
-    def __init__(self, bus: can.BusABC, cfg: DaemonConfig, axis: AxisSection) -> None:
+    def __init__(self, bus: can.BusABC, cfg: DaemonConfig, axis: AxisSection, *,
+                 fast: bool | None = None) -> None:
         if axis.mode != "cst":
             raise InputError(f"{cfg.source}: axes[{axis.name}].mode: servo-rt run drives "
                              f"'cst' axes (the drive closes its own loop in 'csp'; not wired yet)")
@@ -65,6 +67,9 @@ class DriveLink:
         self.sample = Sample()
         self._emcy: list[str] = []
         self.master.emcy.on_emcy = self._on_emcy
+        # C fast path (servo_rt.daemon.fastpath): None = auto (on for SocketCAN), set in boot()
+        self._fast_wanted = fast
+        self.fastio: FastLink | None = None
 
     # ---- set-up (before the loop) -----------------------------------------------------------
     def boot(self, timeout: float = 6.0) -> Scaling:
@@ -77,7 +82,14 @@ class DriveLink:
         self.cx = m.start_cyclic()
         self.scaling = scaling
         self._emcy.clear()  # what the drive said while booting is not a fault of the loop
+        self.fastio = attach_fast_path(self, self._fast_wanted)  # C fast path (SocketCAN)
         return scaling
+
+    @property
+    def fast(self) -> bool:
+        """True when the loop uses the C fast path (``self.fastio.cycle``) instead of
+        :meth:`read` + :meth:`command`."""
+        return self.fastio is not None
 
     def _check_scaling(self, s: Scaling) -> None:
         ax, src = self.axis, self.cfg.source

@@ -1,0 +1,362 @@
+/* The cyclic CANopen exchange of one CST drive in one call per tick (see canio_cdef.h). */
+#include <errno.h>
+#include <math.h>
+#include <poll.h>
+#include <string.h>
+#include <sys/socket.h>
+#include <time.h>
+
+#include <linux/can.h>
+
+#include "servo_rt.h"
+
+#define NS_PER_S 1000000000LL
+#define SW_FAULT 0x0008u
+#define SW_OE_MASK 0x006Fu      /* CiA 402 statusword pattern of Operation Enabled */
+#define SW_OE_VALUE 0x0027u
+
+_Static_assert(sizeof(struct can_frame) == 16, "struct can_frame is 16 bytes (CAN_MTU)");
+
+static int64_t now_ns(void)
+{
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return (int64_t)ts.tv_sec * NS_PER_S + ts.tv_nsec;
+}
+
+static uint32_t rd_u32(const uint8_t *p)
+{
+    return (uint32_t)p[0] | (uint32_t)p[1] << 8 | (uint32_t)p[2] << 16 | (uint32_t)p[3] << 24;
+}
+
+static uint32_t type_size(uint8_t type)
+{
+    switch (type) {
+    case SRT_CAN_T_U8: case SRT_CAN_T_I8: return 1;
+    case SRT_CAN_T_U16: case SRT_CAN_T_I16: return 2;
+    case SRT_CAN_T_U32: case SRT_CAN_T_I32: case SRT_CAN_T_F32: return 4;
+    default: return 0;
+    }
+}
+
+int srt_canio_init(srt_canio *io, int32_t fd, int32_t node_id)
+{
+    if (!io || fd < 0 || node_id < 1 || node_id > 127) return SRT_E_ARG;
+    memset(io, 0, sizeof *io);
+    io->fd = fd;
+    io->node_id = node_id;
+    io->cw_fault = 0x0006;
+    io->cw_run = 0x000F;
+    io->fb.link_q = NAN;
+    io->fb.link_acc = NAN;
+    io->ferr_limit = INFINITY;
+    return SRT_OK;
+}
+
+int srt_canio_add_tpdo(srt_canio *io, uint32_t cob_id, uint32_t n, const uint8_t *types,
+                       const uint8_t *fields)
+{
+    if (!io || !types || !fields || n == 0 || n > SRT_CAN_MAX_ENTRIES) return SRT_E_ARG;
+    if (io->n_tpdo >= SRT_CAN_MAX_TPDO || cob_id > 0x7FF) return SRT_E_ARG;
+    for (uint32_t i = 0; i < io->n_tpdo; ++i)
+        if (io->tpdo[i].cob_id == cob_id) return SRT_E_ARG;
+    srt_can_tpdo *p = &io->tpdo[io->n_tpdo];
+    uint32_t off = 0;
+    for (uint32_t i = 0; i < n; ++i) {
+        const uint32_t sz = type_size(types[i]);
+        if (sz == 0 || fields[i] > SRT_CAN_F_MODE || off + sz > 8) return SRT_E_ARG;
+        if (fields[i] == SRT_CAN_F_LINK_Q || fields[i] == SRT_CAN_F_LINK_ACC) {
+            if (types[i] != SRT_CAN_T_F32) return SRT_E_ARG;
+        } else if (fields[i] != SRT_CAN_F_NONE && types[i] == SRT_CAN_T_F32) {
+            return SRT_E_ARG;
+        }
+        p->e[i] = (srt_can_entry){types[i], fields[i], (uint8_t)off, (uint8_t)sz};
+        off += sz;
+    }
+    p->cob_id = cob_id;
+    p->n = n;
+    p->size = off;
+    ++io->n_tpdo;
+    return SRT_OK;
+}
+
+int srt_canio_configure(srt_canio *io, uint32_t rpdo_cob, uint32_t sync_overflow,
+                        uint32_t sync_index, double rad_per_count, double gear_ratio,
+                        int32_t link_side, double rated_torque, double period, int64_t wait_ns,
+                        int32_t feedback_timeout, int32_t sat_ticks, double ferr_limit)
+{
+    if (!io || rpdo_cob > 0x7FF) return SRT_E_ARG;
+    if (sync_overflow == 1 || sync_overflow > 240) return SRT_E_ARG;
+    if (sync_overflow >= 2 ? sync_index >= sync_overflow : sync_index != 0) return SRT_E_ARG;
+    if (!(isfinite(rad_per_count) && rad_per_count > 0.0)) return SRT_E_ARG;
+    if (!(isfinite(gear_ratio) && gear_ratio > 0.0)) return SRT_E_ARG;
+    if (!(isfinite(rated_torque) && rated_torque > 0.0)) return SRT_E_ARG;
+    if (!(isfinite(period) && period > 0.0)) return SRT_E_ARG;
+    if (wait_ns < 0 || feedback_timeout < 0 || sat_ticks < 0) return SRT_E_ARG;
+    if (isnan(ferr_limit) || ferr_limit <= 0.0) return SRT_E_ARG;
+    if (link_side != 0 && link_side != 1) return SRT_E_ARG;
+    io->rpdo_cob = rpdo_cob;
+    io->sync_overflow = sync_overflow;
+    io->sync_index = sync_index;
+    io->rad_per_count = rad_per_count;
+    io->gear_ratio = gear_ratio;
+    io->link_side = link_side;
+    io->rated_torque = rated_torque;
+    io->period = period;
+    io->wait_ns = wait_ns;
+    io->feedback_timeout = feedback_timeout;
+    io->sat_ticks = sat_ticks;
+    io->ferr_limit = ferr_limit;
+    io->configured = 1;
+    return SRT_OK;
+}
+
+int srt_canio_permille(const srt_canio *io, double tau_axis, int32_t *permille)
+{
+    if (!io || !permille) return SRT_E_ARG;
+    *permille = 0;
+    if (!isfinite(tau_axis)) return SRT_E_ARG;
+    /* the same operations, in the same order, as servo_rt.cia402.units.Scaling */
+    const double tau_motor = io->link_side ? tau_axis / io->gear_ratio : tau_axis;
+    const double x = tau_motor * 1000.0 / io->rated_torque;
+    if (x <= -32768.0) *permille = -32768;
+    else if (x >= 32767.0) *permille = 32767;
+    else *permille = (int32_t)nearbyint(x);   /* default rounding: to nearest, ties to even */
+    return SRT_OK;
+}
+
+static void decode_tpdo(srt_canio *io, const srt_can_tpdo *p, const uint8_t *d)
+{
+    srt_can_feedback *fb = &io->fb;
+    for (uint32_t i = 0; i < p->n; ++i) {
+        const srt_can_entry *e = &p->e[i];
+        const uint8_t *b = d + e->offset;
+        int32_t iv = 0;
+        uint32_t uv = 0;
+        float fv = 0.0f;
+        switch (e->type) {
+        case SRT_CAN_T_U8: uv = b[0]; iv = (int32_t)uv; break;
+        case SRT_CAN_T_I8: iv = (int8_t)b[0]; break;
+        case SRT_CAN_T_U16: uv = (uint32_t)b[0] | (uint32_t)b[1] << 8; iv = (int32_t)uv; break;
+        case SRT_CAN_T_I16: iv = (int16_t)(uint16_t)((uint32_t)b[0] | (uint32_t)b[1] << 8); break;
+        case SRT_CAN_T_U32: uv = rd_u32(b); iv = (int32_t)uv; break;
+        case SRT_CAN_T_I32: iv = (int32_t)rd_u32(b); break;
+        case SRT_CAN_T_F32: uv = rd_u32(b); memcpy(&fv, &uv, sizeof fv); break;
+        default: break;
+        }
+        if (e->type != SRT_CAN_T_U8 && e->type != SRT_CAN_T_U16 && e->type != SRT_CAN_T_U32)
+            uv = (uint32_t)iv;
+        switch (e->field) {
+        case SRT_CAN_F_STATUSWORD: fb->statusword = uv; break;
+        case SRT_CAN_F_POSITION: fb->position = iv; break;
+        case SRT_CAN_F_VELOCITY: fb->velocity = iv; break;
+        case SRT_CAN_F_TORQUE: fb->torque = iv; break;
+        case SRT_CAN_F_LINK_Q: fb->link_q = (double)fv; break;
+        case SRT_CAN_F_LINK_ACC: fb->link_acc = (double)fv; break;
+        case SRT_CAN_F_ERROR_CODE: fb->error_code = uv; break;
+        case SRT_CAN_F_MODE: fb->mode = iv; break;
+        default: break;
+        }
+    }
+}
+
+/* Read every pending frame. Returns 0, or -1 with errno set on a receive error. */
+static int drain(srt_canio *io, uint32_t *received)
+{
+    union {
+        struct can_frame cf;
+        struct canfd_frame fd;
+    } buf;
+    for (;;) {
+        const ssize_t n = recv(io->fd, &buf, sizeof buf, MSG_DONTWAIT);
+        if (n < 0) {
+            if (errno == EAGAIN || errno == EWOULDBLOCK) return 0;
+            if (errno == EINTR) continue;
+            return -1;
+        }
+        if (n == 0) return 0;   /* end of file on a stream/seqpacket stand-in: nothing more */
+        if (n != (ssize_t)CAN_MTU || buf.cf.len > 8) {   /* FD frames, odd records */
+            ++io->stats.dropped;
+            continue;
+        }
+        const int64_t stamp = now_ns();
+        const canid_t id = buf.cf.can_id;
+        if (!(id & (CAN_EFF_FLAG | CAN_RTR_FLAG | CAN_ERR_FLAG))) {
+            const uint32_t cob = id & CAN_SFF_MASK;
+            uint32_t i = 0;
+            while (i < io->n_tpdo && io->tpdo[i].cob_id != cob) ++i;
+            if (i < io->n_tpdo) {
+                if (buf.cf.len < io->tpdo[i].size) {
+                    ++io->stats.dropped;
+                } else {
+                    decode_tpdo(io, &io->tpdo[i], buf.cf.data);
+                    io->fb.stamp_ns = stamp;
+                    *received |= 1u << i;
+                    ++io->stats.tpdos;
+                }
+                continue;
+            }
+            ++io->stats.other_frames;
+            if (io->n_other < SRT_CAN_OTHER_CAP) {
+                srt_can_rx *r = &io->other[io->n_other++];
+                r->can_id = cob;
+                r->len = buf.cf.len;
+                memcpy(r->data, buf.cf.data, 8);
+                r->stamp_ns = stamp;
+            } else {
+                ++io->stats.other_lost;
+            }
+        } else {
+            ++io->stats.other_frames;   /* error, remote or extended frames: not CANopen's */
+        }
+    }
+}
+
+static int send_frame(int fd, uint32_t cob, uint32_t len, const uint8_t *data)
+{
+    struct can_frame cf;
+    memset(&cf, 0, sizeof cf);
+    cf.can_id = cob;
+    cf.len = (uint8_t)len;
+    if (len) memcpy(cf.data, data, len);
+    for (;;) {
+        const ssize_t n = send(fd, &cf, sizeof cf, MSG_DONTWAIT | MSG_NOSIGNAL);
+        if (n == (ssize_t)sizeof cf) return 0;
+        if (n < 0 && errno == EINTR) continue;
+        if (n >= 0) errno = EMSGSIZE;
+        return -1;
+    }
+}
+
+int srt_can_cycle(srt_canio *io, srt_axis *ax, srt_tick_out *tick, double t, int32_t run,
+                  int32_t engaged, uint32_t cw_idle, srt_can_result *res)
+{
+    if (!io || !res) return SRT_E_ARG;
+    memset(res, 0, sizeof *res);
+    if (!io->configured) return SRT_E_STATE;
+    if (run && (!ax || !tick || !isfinite(t))) return SRT_E_ARG;
+    if (cw_idle > 0xFFFF) return SRT_E_ARG;
+    const int64_t t_entry = io->wait_ns > 0 ? now_ns() : 0;
+
+    /* 1. receive */
+    io->n_other = 0;
+    uint32_t got = 0;
+    if (drain(io, &got) < 0) {
+        res->sys_errno = errno;
+        res->sys_where = 1;
+        return SRT_E_SYS;
+    }
+    if (io->wait_ns > 0 && !(got & 1u)) {
+        const int64_t deadline = t_entry + io->wait_ns;
+        for (;;) {
+            const int64_t left = deadline - now_ns();
+            if (left <= 0) break;
+            struct pollfd pfd = {.fd = io->fd, .events = POLLIN};
+            const struct timespec ts = {.tv_sec = left / NS_PER_S, .tv_nsec = left % NS_PER_S};
+            ++io->stats.polls;
+            const int r = ppoll(&pfd, 1, &ts, NULL);
+            if (r < 0) {
+                if (errno == EINTR) continue;
+                res->sys_errno = errno;
+                res->sys_where = 2;
+                return SRT_E_SYS;
+            }
+            if (r == 0) break;
+            if (drain(io, &got) < 0) {
+                res->sys_errno = errno;
+                res->sys_where = 1;
+                return SRT_E_SYS;
+            }
+            if (got & 1u) break;
+            if (pfd.revents & (POLLERR | POLLHUP | POLLNVAL)) break;
+        }
+    }
+    ++io->stats.cycles;
+    if (got & 1u) ++io->stats.complete;
+    else ++io->stats.incomplete;
+    res->received = got;
+
+    /* 2. the position */
+    int32_t guard = SRT_CAN_GUARD_NONE;
+    if (got & 1u) {
+        const double motor = (double)io->fb.position * io->rad_per_count;
+        io->meas = io->link_side ? motor / io->gear_ratio : motor;
+        io->missing = 0;
+        io->feedback_seen = 1;
+        res->fresh = 1;
+    } else if (io->feedback_seen) {
+        /* late: carried forward with the reference velocity (no jump, no derivative kick) */
+        if (tick) io->meas += tick->ref.v * io->period;
+        ++io->missing;
+        if (io->feedback_timeout && io->missing >= io->feedback_timeout)
+            guard = SRT_CAN_GUARD_FEEDBACK;
+    }
+    res->position = io->meas;
+    res->missing = io->missing;
+
+    /* 3. the tick */
+    uint32_t cw = cw_idle;
+    int32_t permille = 0;
+    if (run && guard == SRT_CAN_GUARD_NONE) {
+        const uint32_t sw = io->fb.statusword;
+        if (sw & SW_FAULT) {
+            guard = SRT_CAN_GUARD_DRIVE_FAULT;
+        } else if ((sw & SW_OE_MASK) == SW_OE_VALUE) {
+            if (!engaged) {
+                const srt_state hold = {.q = io->meas};
+                const int rc = srt_queue_reset(&ax->queue, t, &hold);
+                srt_pid_reset(&ax->pid);
+                res->engaged_now = 1;
+                if (rc < 0) res->tick_rc = rc;
+            }
+            const int rc = res->tick_rc < 0 ? res->tick_rc : srt_axis_tick(ax, t, io->meas, tick);
+            res->ticked = 1;
+            res->tick_rc = rc;
+            if (rc < 0) {
+                guard = SRT_CAN_GUARD_TICK;
+            } else {
+                if (fabs(tick->error) > io->ferr_limit) guard = SRT_CAN_GUARD_FOLLOWING;
+                if (tick->saturated) {
+                    ++io->saturated;
+                    if (io->sat_ticks && io->saturated >= io->sat_ticks && !guard)
+                        guard = SRT_CAN_GUARD_SATURATED;
+                } else {
+                    io->saturated = 0;
+                }
+                if (!guard && srt_canio_permille(io, tick->tau, &permille) < 0)
+                    guard = SRT_CAN_GUARD_NAN;
+                if (!guard) cw = io->cw_run;
+            }
+        }
+    }
+    if (guard != SRT_CAN_GUARD_NONE) {
+        cw = io->cw_fault;
+        permille = 0;
+    }
+    res->guard = guard;
+
+    /* 4. RPDO1, then SYNC */
+    const int16_t tq = (int16_t)permille;
+    const uint16_t cw16 = (uint16_t)cw;
+    const uint8_t rpdo[4] = {(uint8_t)(cw16 & 0xFF), (uint8_t)(cw16 >> 8),
+                             (uint8_t)((uint16_t)tq & 0xFF), (uint8_t)((uint16_t)tq >> 8)};
+    res->controlword = cw;
+    res->torque_permille = permille;
+    if (send_frame(io->fd, io->rpdo_cob, 4, rpdo) < 0) {
+        res->sys_errno = errno;
+        res->sys_where = 3;
+        return SRT_E_SYS;
+    }
+    res->sent = 1;
+    uint8_t counter = 0;
+    if (io->sync_overflow >= 2) counter = (uint8_t)(io->sync_index + 1);
+    if (send_frame(io->fd, 0x080, counter ? 1 : 0, &counter) < 0) {
+        res->sys_errno = errno;
+        res->sys_where = 4;
+        return SRT_E_SYS;
+    }
+    if (io->sync_overflow >= 2) io->sync_index = (io->sync_index + 1) % io->sync_overflow;
+    res->sync_counter = counter;
+    res->sent = 2;
+    return SRT_OK;
+}

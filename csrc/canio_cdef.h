@@ -1,0 +1,176 @@
+/* servo-rt C core: the cyclic CANopen exchange of one CST drive in ONE call per tick, on a
+ * socket someone else opened (python-can's SocketcanBus: bus.socket.fileno()).
+ * cffi cdef header: plain declarations only (see build_core.py).
+ *
+ * Per tick, srt_can_cycle():
+ *   1. reads every frame pending on the socket (recv MSG_DONTWAIT; if the position TPDO1 is not
+ *      in yet and wait_ns > 0, ppoll() for it until entry + wait_ns), decodes the TPDOs into
+ *      io->fb, copies any other standard data frame (heartbeat, EMCY, SDO, ...) to io->other
+ *      for the caller to dispatch after the tick;
+ *   2. the measured position (rad, axis side), or the last one carried forward with the
+ *      reference velocity when TPDO1 is late (once the first one was seen);
+ *   3. if `run` and the drive shows Operation Enabled: srt_axis_tick (at the first such tick
+ *      of an engagement, `engaged` == 0, the queue is reset to hold the measured position and
+ *      the PID is reset first);
+ *   4. writes RPDO1 (controlword u16, target torque i16 per mille of the rated torque, motor
+ *      side) and then SYNC (with its counter 1..overflow when overflow >= 2).
+ * Torque goes out as zero with io->cw_fault when a guard trips in this tick (feedback lost,
+ * drive fault bit, tick error, following error, torque saturated too long, non-finite torque);
+ * as zero with `cw_idle` when not ticking. The caller does the rest of the bookkeeping.
+ *
+ * The fd is only used with recv/send/ppoll, so any socket carrying struct can_frame records
+ * (16 bytes) works: a CAN_RAW socket, or an AF_UNIX SOCK_SEQPACKET socketpair in tests.
+ * Nothing allocates; the system calls are the I/O itself. Units: rad, N*m, s, ns. */
+
+#define SRT_CAN_MAX_TPDO     4
+#define SRT_CAN_MAX_ENTRIES  8
+#define SRT_CAN_OTHER_CAP    64     /* non-TPDO frames kept per cycle (literal 64 below) */
+
+/* Data types of mapped objects. */
+#define SRT_CAN_T_U8    1
+#define SRT_CAN_T_I8    2
+#define SRT_CAN_T_U16   3
+#define SRT_CAN_T_I16   4
+#define SRT_CAN_T_U32   5
+#define SRT_CAN_T_I32   6
+#define SRT_CAN_T_F32   7
+
+/* Feedback fields a TPDO entry fills (servo_rt.canopen.master.MAPPABLE names). */
+#define SRT_CAN_F_NONE        0    /* mapped but not kept */
+#define SRT_CAN_F_STATUSWORD  1
+#define SRT_CAN_F_POSITION    2    /* counts, motor side */
+#define SRT_CAN_F_VELOCITY    3    /* counts/s, motor side */
+#define SRT_CAN_F_TORQUE      4    /* per mille, motor side */
+#define SRT_CAN_F_LINK_Q      5    /* rad, link side */
+#define SRT_CAN_F_LINK_ACC    6    /* m/s^2 */
+#define SRT_CAN_F_ERROR_CODE  7
+#define SRT_CAN_F_MODE        8
+
+/* Why zero torque with cw_fault went out this tick (srt_can_result.guard). */
+#define SRT_CAN_GUARD_NONE         0
+#define SRT_CAN_GUARD_FEEDBACK     1   /* no TPDO1 for feedback_timeout ticks */
+#define SRT_CAN_GUARD_DRIVE_FAULT  2   /* statusword fault bit while running */
+#define SRT_CAN_GUARD_TICK         3   /* srt_axis_tick returned < 0 */
+#define SRT_CAN_GUARD_FOLLOWING    4   /* |error| > ferr_limit */
+#define SRT_CAN_GUARD_SATURATED    5   /* saturated sat_ticks ticks in a row */
+#define SRT_CAN_GUARD_NAN          6   /* the torque is not finite */
+
+typedef struct srt_can_entry {
+    uint8_t type;           /* SRT_CAN_T_* */
+    uint8_t field;          /* SRT_CAN_F_* */
+    uint8_t offset;         /* byte offset in the frame */
+    uint8_t size;           /* bytes */
+} srt_can_entry;
+
+typedef struct srt_can_tpdo {
+    uint32_t cob_id;        /* 11-bit */
+    uint32_t size;          /* bytes the mapping needs (a shorter frame is dropped) */
+    uint32_t n;             /* entries */
+    srt_can_entry e[8];
+} srt_can_tpdo;
+
+/* Latest TPDO values (CiA 402 units), updated in place. */
+typedef struct srt_can_feedback {
+    int32_t position;       /* counts, motor side */
+    int32_t velocity;       /* counts/s, motor side */
+    uint32_t statusword;
+    int32_t torque;         /* per mille */
+    uint32_t error_code;
+    int32_t mode;
+    double link_q;          /* rad, link side (NaN until received) */
+    double link_acc;        /* m/s^2 (NaN until received) */
+    int64_t stamp_ns;       /* CLOCK_MONOTONIC receive time of the last TPDO */
+} srt_can_feedback;
+
+/* A received frame that is not a TPDO, for the caller to dispatch. */
+typedef struct srt_can_rx {
+    uint32_t can_id;        /* 11-bit COB-ID */
+    uint32_t len;           /* 0..8 */
+    uint8_t data[8];
+    int64_t stamp_ns;       /* CLOCK_MONOTONIC */
+} srt_can_rx;
+
+typedef struct srt_can_stats {
+    uint64_t cycles;
+    uint64_t complete;      /* cycles in which TPDO1 arrived */
+    uint64_t incomplete;
+    uint64_t tpdos;         /* TPDO frames decoded */
+    uint64_t other_frames;  /* frames that were not TPDOs (error/RTR/extended ones included) */
+    uint64_t dropped;       /* TPDO shorter than its mapping, FD or odd-sized records */
+    uint64_t other_lost;    /* non-TPDO frames beyond SRT_CAN_OTHER_CAP in one cycle */
+    uint64_t polls;         /* ppoll waits for a late TPDO1 */
+} srt_can_stats;
+
+typedef struct srt_canio {
+    int32_t fd;
+    int32_t node_id;
+    uint32_t n_tpdo;
+    srt_can_tpdo tpdo[4];
+    /* RPDO1 (CST: controlword u16 @0, target torque i16 @2) and SYNC */
+    uint32_t rpdo_cob;
+    uint32_t sync_overflow;     /* 0: SYNC without counter, else 2..240 */
+    uint32_t sync_index;        /* next counter - 1 (0..overflow-1) */
+    uint16_t cw_fault;          /* controlword sent when a guard trips (shutdown, 0x0006) */
+    uint16_t cw_run;            /* controlword sent while ticking (enable operation, 0x000F) */
+    /* scaling: position = counts * rad_per_count [/ gear_ratio if link_side];
+     * per mille = [tau / gear_ratio if link_side] * 1000 / rated_torque, to nearest (ties to
+     * even), saturated to int16 */
+    double rad_per_count;       /* motor side, 2*pi / counts_per_rev */
+    double gear_ratio;          /* motor revs per link rev */
+    int32_t link_side;          /* 0: the axis is the motor, 1: the link */
+    double rated_torque;        /* N*m, motor side (0x6076 / 1000) */
+    /* loop */
+    double period;              /* s, for the carry-forward */
+    int64_t wait_ns;            /* longest wait for a late TPDO1 from entry (0: no wait) */
+    int32_t feedback_timeout;   /* ticks without TPDO1 before GUARD_FEEDBACK (0: never) */
+    int32_t sat_ticks;          /* saturated ticks in a row before GUARD_SATURATED (0: never) */
+    double ferr_limit;          /* rad, |following error| before GUARD_FOLLOWING (inf: never) */
+    /* carried between cycles */
+    double meas;                /* rad, axis side: last measured or carried-forward position */
+    int32_t feedback_seen;      /* a TPDO1 has arrived */
+    int32_t missing;            /* ticks in a row without TPDO1 (once seen) */
+    int32_t saturated;          /* ticks in a row saturated */
+    int32_t configured;
+    srt_can_feedback fb;
+    srt_can_stats stats;
+    uint32_t n_other;           /* frames in `other` from the last cycle */
+    srt_can_rx other[64];
+} srt_canio;
+
+/* What one cycle did. */
+typedef struct srt_can_result {
+    uint32_t received;          /* bitmask of the TPDOs read this cycle (bit i: TPDO i+1) */
+    int32_t fresh;              /* TPDO1 (the position) arrived */
+    double position;            /* rad, axis side (measured or carried forward) */
+    int32_t missing;            /* ticks in a row without TPDO1 */
+    int32_t ticked;             /* srt_axis_tick ran */
+    int32_t tick_rc;            /* its result */
+    int32_t engaged_now;        /* queue and PID were reset before this tick (engagement) */
+    int32_t guard;              /* SRT_CAN_GUARD_* */
+    uint32_t controlword;       /* sent in RPDO1 */
+    int32_t torque_permille;    /* sent in RPDO1 */
+    uint32_t sync_counter;      /* sent in SYNC (0: none) */
+    int32_t sent;               /* frames sent (2 when all went out) */
+    int32_t sys_errno;          /* errno of a failed recv/send/ppoll (rc SRT_E_SYS), else 0 */
+    int32_t sys_where;          /* 1 recv, 2 ppoll, 3 send RPDO1, 4 send SYNC */
+} srt_can_result;
+
+/* Zero *io and take the socket and node-ID (1..127). */
+int srt_canio_init(srt_canio *io, int32_t fd, int32_t node_id);
+/* Append a TPDO: n entries of types[i] (SRT_CAN_T_*) filling fields[i] (SRT_CAN_F_*), packed
+ * in order (<= 8 bytes). Its bit in srt_can_result.received is its position (0 first). */
+int srt_canio_add_tpdo(srt_canio *io, uint32_t cob_id, uint32_t n, const uint8_t *types,
+                       const uint8_t *fields);
+/* The rest of the configuration (see the struct); sync_index is the next counter - 1, to
+ * continue a counter someone else started. Sets configured = 1. */
+int srt_canio_configure(srt_canio *io, uint32_t rpdo_cob, uint32_t sync_overflow,
+                        uint32_t sync_index, double rad_per_count, double gear_ratio,
+                        int32_t link_side, double rated_torque, double period, int64_t wait_ns,
+                        int32_t feedback_timeout, int32_t sat_ticks, double ferr_limit);
+/* Per mille (int16, ties to even, saturated) of an axis-side torque; SRT_E_ARG if not finite. */
+int srt_canio_permille(const srt_canio *io, double tau_axis, int32_t *permille);
+/* One tick (see above). ax and tick may be NULL when run == 0. Returns SRT_OK, SRT_E_ARG,
+ * SRT_E_STATE (not configured) or SRT_E_SYS (a recv/ppoll error: nothing sent; a send error:
+ * the frames after it not sent; errno in res->sys_errno). */
+int srt_can_cycle(srt_canio *io, srt_axis *ax, srt_tick_out *tick, double t, int32_t run,
+                  int32_t engaged, uint32_t cw_idle, srt_can_result *res);

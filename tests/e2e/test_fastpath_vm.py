@@ -1,0 +1,114 @@
+"""The daemon with the C fast path of the cyclic exchange (csrc/canio.c) over real SocketCAN
+vcan0 in one virtme-ng VM boot (hil/vm.py). Functional only: the VM runs code ~30x slower, so
+nothing here is a timing claim.
+
+Inside the VM (tests/e2e/fastpath_guest.py): the scenario of test_daemon_vm.py (plant + daemon
+on vcan0 at a 10 ms period, ``servo-rt ctl enable``, ``servo-rt ctl move 40:2``, a hold,
+SIGTERM) with ``SERVO_RT_CAN_FAST=1``, which makes the daemon refuse to start unless the fast
+path is on. Checked: the daemon says the fast path is on, the move completed (ENABLED, no
+fault), the drive settled on the target, the daemon exited 0 with the drive disabled, and the
+candump log: one SYNC per drive step with its counter consecutive (1..240, wrapping) across the
+hand-overs Python -> C (start of the loop) -> Python (switch-off in close()), RPDO1 before every
+SYNC, TPDO1 answering them, no EMCY. Kept in ``<repo>/out/hil/fastpath-vm/`` and
+``<repo>/out/hil/candump-fastpath-vm.log``.
+"""
+from __future__ import annotations
+
+import itertools
+import json
+import re
+import shutil
+import sys
+from collections import Counter
+from pathlib import Path
+from typing import Any
+
+import pytest
+from vm import run_in_vm, vm_available
+
+import servo_rt
+from servo_rt.drive.process import read_step_log
+
+from .daemon_helpers import RAD_PER_COUNT, VM_HOLD_S, VM_MOVE
+
+REPO = Path(__file__).resolve().parents[2]
+GUEST = Path(__file__).with_name("fastpath_guest.py")
+KEEP = REPO / "out" / "hil"
+NAME = "fastpath-vm"
+VM_TIMEOUT = 900.0          # s: boot + run + teardown, a bound only
+POS_TOL_RAD = 0.05          # as test_daemon_vm.py (same loop, same quantisation)
+
+_ok, _why = vm_available()
+_LINE = re.compile(r"^\((\d+\.\d+)\) (\S+) ([0-9A-F]{3})#([0-9A-F]*)$")
+
+
+def _keep(rwdir: Path, run: Path, guest_output: str) -> Path:
+    keep = KEEP / NAME
+    shutil.rmtree(keep, ignore_errors=True)
+    keep.mkdir(parents=True, exist_ok=True)
+    log = KEEP / f"candump-{NAME}.log"
+    if (rwdir / "candump.log").exists():
+        shutil.copyfile(rwdir / "candump.log", log)
+    for p in run.rglob("*"):
+        if p.is_file():
+            shutil.copyfile(p, keep / p.name)
+    (keep / "guest-output.txt").write_text(guest_output)
+    return log
+
+
+@pytest.mark.vm
+@pytest.mark.slow
+@pytest.mark.skipif(not _ok, reason=_why)
+def test_daemon_move_with_the_c_fast_path_over_vcan0(tmp_path: Path) -> None:
+    out = tmp_path / "guest"
+    env = {
+        "PATH": f"{Path(sys.executable).parent}:/usr/sbin:/usr/bin:/sbin:/bin",
+        "PYTHONPATH": str(Path(servo_rt.__file__).resolve().parents[1]),
+        "PYTHONDONTWRITEBYTECODE": "1",
+        "PYTHONUNBUFFERED": "1",
+    }
+    r = run_in_vm([sys.executable, str(GUEST), "--out", str(out)], rwdir=tmp_path,
+                  timeout=VM_TIMEOUT, env=env, cwd=tmp_path)
+    output = f"exit {r.returncode} after {r.duration:.1f} s\n--- stdout\n{r.stdout}\n" \
+             f"--- stderr\n{r.stderr}"
+    log = _keep(tmp_path, out, output)
+    res_file = out / "result.json"
+    assert res_file.exists(), output[-4000:]
+    res: dict[str, Any] = json.loads(res_file.read_text())
+    dpath = out / "run" / "daemon.out"
+    daemon_out = dpath.read_text() if dpath.exists() else ""
+    assert res["errors"] == [] and r.returncode == 0, (res["errors"], daemon_out[-3000:])
+    assert "CAN fast path on" in daemon_out, daemon_out[-3000:]
+    assert res["after_move"]["state"] == "ENABLED", res["after_move"]
+    st = res["status"]
+    assert st["state"] == "ENABLED" and st["fault"] is None, st
+    assert st["t"] >= res["move"]["t_end"] + VM_HOLD_S
+    assert st["bus"]["cycles"] >= st["loop"]["ticks"] - 2 > 0, (st["bus"], st["loop"])
+    assert res["daemon_rc"] == 0 and res["plant_rc"] == 0
+
+    rows = read_step_log(out / "run" / "drive.csv")
+    enabled = [i for i, x in enumerate(rows) if x["state"] == "OPERATION_ENABLED"]
+    assert enabled and rows[-1]["state"] != "OPERATION_ENABLED"      # disabled at the end
+    q_t, _ = VM_MOVE
+    err = rows[enabled[-1]]["motor_q"] - q_t
+    print(f"\nVM: {r.duration:.0f} s; final position {err:+.4g} rad ({err / RAD_PER_COUNT:+.0f} "
+          f"counts) motor side; loop {st['loop'].get('ticks')} ticks; bus {st['bus']}; "
+          f"counters {st['counters']}")
+    assert abs(err) <= POS_TOL_RAD
+
+    frames = []
+    for ln in r.candump_lines():
+        m = _LINE.match(ln.strip())
+        assert m, f"unexpected candump line {ln!r}"
+        frames.append((int(m.group(3), 16), bytes.fromhex(m.group(4))))
+    assert log.exists()
+    count = Counter(cob for cob, _ in frames)
+    assert count[0x080] == len(rows)           # one SYNC per drive step (none lost on vcan)
+    assert count[0x201] >= count[0x080] - 3    # RPDO1 before every SYNC of the loop
+    assert count[0x181] >= count[0x080] - 1    # TPDO1 answers every SYNC
+    counters = [d[0] for cob, d in frames if cob == 0x080]
+    gaps = [(i, a, b) for i, (a, b) in enumerate(itertools.pairwise(counters))
+            if b != a % 240 + 1]
+    assert not gaps, gaps[:5]                   # continuous across Python <-> C
+    emcy = [d.hex() for cob, d in frames if cob == 0x081 and d[:2] != b"\x00\x00"]
+    assert emcy == [], emcy
