@@ -413,10 +413,14 @@ class Daemon:
         self._reset_hold(t_prev, q)
         if abs(v) < 1e-9 and abs(a) < 1e-9:
             return
-        T = max(0.05, 2.2 * abs(v) / lim.acceleration_rad_s2,
-                math.sqrt(4 * abs(a) / lim.acceleration_rad_s2) if a else 0.0)
+        # the septic from (v, a) to rest over T with displacement ~ v*T/2 peaks near
+        # 2.2*|v|/T in acceleration: stop at half the acceleration limit (gentle on a flexible
+        # joint); bringing |a| to 0 needs about 4*|a|/j_max
+        T = max(0.05, 4.4 * abs(v) / lim.acceleration_rad_s2,
+                4 * abs(a) / lim.jerk_rad_s3 if math.isfinite(lim.jerk_rad_s3) else 0.0)
         T = min(T, 5.0)
         qf = q + v * T / 2 + a * T * T / 10
+        qf = min(max(qf, lim.position_min_rad), lim.position_max_rad)
         table = plan_septic([PWaypoint(q, v, a, j, T), PWaypoint(qf, 0.0, 0.0, 0.0)], t0=t_prev)
         q_ptr = ffi.addressof(self.axis.cdata, "queue")
         ptr = ffi.cast("srt_segment *", ffi.from_buffer(table.data))
@@ -650,6 +654,15 @@ class Daemon:
             deadline = time.monotonic() + timeout
             while self.sm.state in (State.MOVING, State.STOPPING) and time.monotonic() < deadline:
                 time.sleep(0.005)
+            # let the arm settle on the held reference before the torque goes off
+            settle_end = time.monotonic() + 1.0
+            q_prev = self.meas
+            while self.sm.state is State.ENABLED and time.monotonic() < settle_end:
+                time.sleep(0.01)
+                moved = abs(self.meas - q_prev)
+                q_prev = self.meas
+                if moved < 1e-3 and abs(self.axis.out.error) < 1e-3:
+                    break
             if self.sm.state is not State.FAULT:
                 self.disable(None)
             t_end = time.monotonic() + 0.2
