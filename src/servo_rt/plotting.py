@@ -112,7 +112,8 @@ def plot_recordings(runs: Sequence[tuple[str, dict[str, np.ndarray]]], out: Path
     acceleration over the loop's control time, one curve set per recording; with ``loop``
     (the ``loop`` part of ``status``) a fifth panel with the tick timing percentiles."""
     plt = pyplot()
-    n = len(RECORDING_PANELS) + (1 if loop else 0)
+    hist = any("latency_us" in d and np.any(d["latency_us"] > 0) for _, d in runs)
+    n = len(RECORDING_PANELS) + (1 if loop else 0) + (1 if hist else 0)
     fig, axes = plt.subplots(n, 1, figsize=(9, 2.0 * n + 0.6))
     axes = np.atleast_1d(axes)
     for i, (label, d) in enumerate(runs):
@@ -136,6 +137,8 @@ def plot_recordings(runs: Sequence[tuple[str, dict[str, np.ndarray]]], out: Path
         ax.grid(True, alpha=0.3)
         ax.legend(loc="best", fontsize=7)
     axes[len(RECORDING_PANELS) - 1].set_xlabel("control time t (s)")
+    if hist:
+        plot_latency_histogram(axes[len(RECORDING_PANELS)], runs)
     if loop:
         plot_loop_latency(axes[-1], loop)
     if title:
@@ -145,6 +148,27 @@ def plot_recordings(runs: Sequence[tuple[str, dict[str, np.ndarray]]], out: Path
     fig.savefig(out, dpi=110)
     plt.close(fig)
     return out
+
+
+def plot_latency_histogram(ax: Any, runs: Sequence[tuple[str, dict[str, np.ndarray]]]) -> None:
+    """Histogram (log counts) of the ticks' wake-up latency, with p50 and p99 marked."""
+    for i, (label, d) in enumerate(runs):
+        lat = d.get("latency_us")
+        if lat is None or not np.any(lat > 0):
+            continue
+        lat = lat[lat > 0]
+        bins = np.logspace(0, np.log10(max(lat.max(), 10.0)) + 0.05, 60)
+        ax.hist(lat, bins=bins, histtype="step", color=f"C{2 * i}",
+                label=f"{label} ({lat.size} ticks)" if len(runs) > 1 else f"{lat.size} ticks")
+        for q, ls in ((50, "--"), (99, ":")):
+            v = float(np.percentile(lat, q))
+            ax.axvline(v, color=f"C{2 * i}", ls=ls, lw=0.8, label=f"p{q} {v:.0f} µs")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("tick wake-up latency (µs)")
+    ax.set_ylabel("ticks")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=7)
 
 
 def plot_loop_latency(ax: Any, loop: dict[str, Any]) -> None:

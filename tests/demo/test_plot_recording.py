@@ -59,3 +59,28 @@ def test_plot_errors_name_the_file(tmp_path: Path, capsys) -> None:
     assert main(["plot", str(run), str(traj), "--out", str(tmp_path / "y.png")]) == 2
     assert "traj.csv" in capsys.readouterr().err
     assert not (tmp_path / "x.png").exists() and not (tmp_path / "y.png").exists()
+
+
+def test_recorder_keeps_latency_and_the_plot_draws_its_histogram(tmp_path: Path) -> None:
+    """The recording carries each tick's wake-up latency; the plot gains a histogram panel."""
+    from types import SimpleNamespace
+
+    from servo_rt.daemon.recorder import Recorder, load
+    from servo_rt.daemon.state import State
+    from servo_rt.plotting import load_recording, plot_recordings
+
+    ref = SimpleNamespace(q=1.0, v=0.0, a=0.0, j=0.0, s=0.0)
+    out = SimpleNamespace(ref=ref, q_cmp=1.0, error=0.0, tau_ff=0.0, tau_p=0.0, tau_i=0.0,
+                          tau_d=0.0, status=0)
+    rec = Recorder(tmp_path / "r.npz")
+    lat = np.random.default_rng(1).lognormal(3.0, 0.6, 3000)  # us
+    for k, l_us in enumerate(lat):
+        rec.push(k, k * 0.0005, out, 1.0, 0.0, 0.0, 0.0, State.ENABLED, True, int(l_us * 1e3))
+    d = load(rec.save())
+    assert np.allclose(d["latency_us"], np.floor(lat * 1e3) * 1e-3, rtol=1e-6)
+    plain = plot_recordings([("a", {k: v for k, v in load_recording(tmp_path / "r.npz").items()
+                                    if k != "latency_us"})], tmp_path / "plain.png")
+    withhist = plot_recordings([("a", load_recording(tmp_path / "r.npz"))], tmp_path / "h.png")
+    from PIL import Image  # matplotlib depends on pillow
+
+    assert Image.open(withhist).size[1] > Image.open(plain).size[1]  # one panel more

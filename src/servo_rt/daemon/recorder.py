@@ -24,12 +24,13 @@ DTYPE = np.dtype([
     ("tau", "<f8"), ("tau_ff", "<f8"), ("tau_p", "<f8"), ("tau_i", "<f8"), ("tau_d", "<f8"),
     ("link_acc", "<f8"), ("link_q", "<f8"),           # tip acceleration (m/s^2), link (rad)
     ("status", "<i4"), ("state", "<i4"), ("fresh", "<i1"),
+    ("latency_us", "<f4"),                            # wake-up latency of the tick (us)
 ])
 
 UNITS = {"t": "s", "q_ref": "rad", "v_ref": "rad/s", "a_ref": "rad/s^2", "j_ref": "rad/s^3",
          "s_ref": "rad/s^4", "q_cmp": "rad", "q": "rad", "error": "rad", "tau": "N*m",
          "tau_ff": "N*m", "tau_p": "N*m", "tau_i": "N*m", "tau_d": "N*m", "link_acc": "m/s^2",
-         "link_q": "rad"}
+         "link_q": "rad", "latency_us": "us"}
 
 
 class Recorder:
@@ -42,7 +43,7 @@ class Recorder:
         self.n = 0  # rows in the last block
 
     def push(self, k: int, t: float, out: Any, q: float, tau: float, link_acc: float,
-             link_q: float, state: State, fresh: bool) -> None:
+             link_q: float, state: State, fresh: bool, latency_ns: int = 0) -> None:
         if k % self.decimation:
             return
         if self.n == BLOCK:
@@ -51,7 +52,7 @@ class Recorder:
         r = out.ref
         self.blocks[-1][self.n] = (k, t, r.q, r.v, r.a, r.j, r.s, out.q_cmp, q, out.error, tau,
                                    out.tau_ff, out.tau_p, out.tau_i, out.tau_d, link_acc, link_q,
-                                   out.status, STATE_CODES[state], fresh)
+                                   out.status, STATE_CODES[state], fresh, latency_ns * 1e-3)
         self.n += 1
 
     def data(self) -> np.ndarray:

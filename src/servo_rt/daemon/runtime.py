@@ -510,7 +510,7 @@ class Daemon:
         self.ring.push(k, t, out.ref.q, self.meas, out.error, tau, out.status)
         if self.recorder is not None:
             self.recorder.push(k, t, out, self.meas, tau, s.link_acc, s.link_q,
-                               self.sm.state, s.fresh)
+                               self.sm.state, s.fresh, self._timing.latency_ns)
 
     # ---------------------------------------------------------------- C fast path (SocketCAN)
     def _cycle_fast(self, k: int, t: float) -> None:
@@ -596,7 +596,7 @@ class Daemon:
         self.ring.push(k, t, out.ref.q, self.meas, out.error, tau, out.status)
         if self.recorder is not None:
             self.recorder.push(k, t, out, self.meas, tau, s.link_acc, s.link_q,
-                               self.sm.state, s.fresh)
+                               self.sm.state, s.fresh, self._timing.latency_ns)
 
     def _guards(self, out: Any) -> None:
         lim = self.ax_cfg.limits
@@ -626,6 +626,7 @@ class Daemon:
                                switch_interval_s=lp.switch_interval_s, disable_gc=lp.disable_gc,
                                overrun_fault_after=lp.overrun_fault_after,
                                on_fault=self.on_loop_fault, record=self.record_timing)
+        self._timing = self.loop.rtloop.timing  # this tick's wake-up latency, for the recording
         self.loop.start()
         self.loop.started_loop.wait(5.0)
         for w in self.loop.warnings:
