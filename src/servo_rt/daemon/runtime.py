@@ -98,7 +98,7 @@ class Daemon:
         self._limits = {ax.name: Limits(lim.position_min_rad, lim.position_max_rad,
                                         lim.velocity_rad_s, lim.acceleration_rad_s2,
                                         lim.jerk_rad_s3)}
-        self.sat_ticks = int(math.ceil(lim.torque_saturation_s / self.period)) \
+        self.sat_ticks = math.ceil(lim.torque_saturation_s / self.period) \
             if lim.torque_saturation_s > 0 else 0
         self.feedback_timeout = cfg.loop.feedback_timeout_ticks
         self.wait_s = cfg.loop.tpdo_wait * self.period  # longest wait for a late TPDO
@@ -446,24 +446,8 @@ class Daemon:
             # sees the last error rather than a jump (and no derivative kick when it comes)
             self.meas += self.axis.out.ref.v * self.period
             self.missing += 1
-            self.counters["feedback_missing"] += 1
-            if self.missing >= self.feedback_timeout:
-                self._fault(FaultReason.FEEDBACK_LOST, f"no TPDO for {self.missing} ticks")
-        if k % 8 == 0:
-            codes = link.new_emcy()
-            if codes:
-                self._fault(FaultReason.EMCY, f"EMCY {', '.join(codes)} from node "
-                                              f"{self.ax_cfg.node_id}")
-            if link.heartbeat_lost():
-                self._fault(FaultReason.HEARTBEAT_LOST, f"no heartbeat from node "
-                                                        f"{self.ax_cfg.node_id} within "
-                                                        f"{self.ax_cfg.heartbeat_timeout_s:g} s")
-        dstate = link.drive_state()
-        state = self.sm.state
-        if link.drive_fault() and state is not State.FAULT and state is not State.IDLE:
-            self._fault(FaultReason.DRIVE_FAULT, f"drive statusword 0x{s.statusword:04X} "
-                                                 f"(fault bit)")
-            state = State.FAULT
+            self._feedback_missing()
+        dstate, state = self._link_faults(k)
         tau = 0.0
         out = self.axis.out
         if state in (State.ENABLED, State.MOVING) or (state is State.STOPPING
@@ -479,13 +463,7 @@ class Daemon:
                 else:
                     tau = out.tau
                     self._guards(out)
-                    self.starved = rc == lib.SRT_STARVED
-                    if (rc == lib.SRT_HOLD and out.depth == 0 and self._pending is None
-                            and not self.inbox):
-                        if state is State.MOVING:
-                            self.sm.motion_done()
-                        elif state is State.STOPPING:
-                            self.sm.stopped()
+                    self._queue_outcome(rc, out, state)
                 cw = CW_ENABLE
             else:
                 cw = link.controlword_towards(s.statusword, DriveState.OPERATION_ENABLED,
@@ -544,24 +522,8 @@ class Daemon:
         if r.fresh:
             self.feedback_seen = True
         elif self.feedback_seen:
-            self.counters["feedback_missing"] += 1
-            if self.missing >= self.feedback_timeout:
-                self._fault(FaultReason.FEEDBACK_LOST, f"no TPDO for {self.missing} ticks")
-        if k % 8 == 0:
-            codes = link.new_emcy()
-            if codes:
-                self._fault(FaultReason.EMCY, f"EMCY {', '.join(codes)} from node "
-                                              f"{self.ax_cfg.node_id}")
-            if link.heartbeat_lost():
-                self._fault(FaultReason.HEARTBEAT_LOST, f"no heartbeat from node "
-                                                        f"{self.ax_cfg.node_id} within "
-                                                        f"{self.ax_cfg.heartbeat_timeout_s:g} s")
-        dstate = link.drive_state()
-        state = self.sm.state
-        if link.drive_fault() and state is not State.FAULT and state is not State.IDLE:
-            self._fault(FaultReason.DRIVE_FAULT, f"drive statusword 0x{s.statusword:04X} "
-                                                 f"(fault bit)")
-            state = State.FAULT
+            self._feedback_missing()
+        dstate, state = self._link_faults(k)
         out = self.axis.out
         tau = out.tau if r.ticked and r.guard == 0 else 0.0   # what went out (N*m)
         if r.ticked:
@@ -575,13 +537,7 @@ class Daemon:
                 self._guards(out)
                 if r.guard == lib.SRT_CAN_GUARD_NAN:
                     self._fault(FaultReason.INTERNAL, f"torque {out.tau!r} N*m not finite")
-                self.starved = rc == lib.SRT_STARVED
-                if (rc == lib.SRT_HOLD and out.depth == 0 and self._pending is None
-                        and not self.inbox):
-                    if state is State.MOVING:
-                        self.sm.motion_done()
-                    elif state is State.STOPPING:
-                        self.sm.stopped()
+                self._queue_outcome(rc, out, state)
         elif not run and state0 is State.STOPPING:   # quick stop: the drive ramps down
             self.drive_enabled = False
             if state is State.STOPPING and dstate in (DriveState.SWITCH_ON_DISABLED,
@@ -597,6 +553,41 @@ class Daemon:
         if self.recorder is not None:
             self.recorder.push(k, t, out, self.meas, tau, s.link_acc, s.link_q,
                                self.sm.state, s.fresh, self._timing.latency_ns)
+
+    def _feedback_missing(self) -> None:
+        """A tick without a fresh TPDO (``self.missing`` already counts it)."""
+        self.counters["feedback_missing"] += 1
+        if self.missing >= self.feedback_timeout:
+            self._fault(FaultReason.FEEDBACK_LOST, f"no TPDO for {self.missing} ticks")
+
+    def _link_faults(self, k: int) -> tuple[DriveState | None, State]:
+        """EMCY and heartbeat (every 8 ticks) and the statusword's fault bit; returns the
+        drive's state and the daemon's state after them."""
+        link = self.link
+        if k % 8 == 0:
+            codes = link.new_emcy()
+            if codes:
+                self._fault(FaultReason.EMCY, f"EMCY {', '.join(codes)} from node "
+                                              f"{self.ax_cfg.node_id}")
+            if link.heartbeat_lost():
+                self._fault(FaultReason.HEARTBEAT_LOST, f"no heartbeat from node "
+                                                        f"{self.ax_cfg.node_id} within "
+                                                        f"{self.ax_cfg.heartbeat_timeout_s:g} s")
+        state = self.sm.state
+        if link.drive_fault() and state is not State.FAULT and state is not State.IDLE:
+            self._fault(FaultReason.DRIVE_FAULT, f"drive statusword "
+                                                 f"0x{link.sample.statusword:04X} (fault bit)")
+            state = State.FAULT
+        return link.drive_state(), state
+
+    def _queue_outcome(self, rc: int, out: Any, state: State) -> None:
+        """Starved, or the move/stop is over when the queue is empty and holds at rest."""
+        self.starved = rc == lib.SRT_STARVED
+        if rc == lib.SRT_HOLD and out.depth == 0 and self._pending is None and not self.inbox:
+            if state is State.MOVING:
+                self.sm.motion_done()
+            elif state is State.STOPPING:
+                self.sm.stopped()
 
     def _guards(self, out: Any) -> None:
         lim = self.ax_cfg.limits
