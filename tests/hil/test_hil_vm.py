@@ -90,7 +90,10 @@ def test_socketcan_frames_on_vcan0_are_received_and_recorded_by_candump(tmp_path
     assert res["uname"] != os.uname().release  # a real, other kernel (with CAN)
     assert res["python"] == sys.executable  # the project's venv, as seen from the host
     assert res["servo_rt"].startswith(str(REPO)), res["servo_rt"]
-    assert res["repo_writable"] is False  # only rwdir is writable
+    # only rwdir reaches the host: a write elsewhere either fails in the guest or lands in
+    # the guest's own overlay (virtme puts one over /tmp), never in the host's files
+    probe = REPO / ".hil-write-probe"
+    assert not probe.exists(), "the guest wrote into the host's repository"
     lines = r.candump_lines()
     frames = [re.sub(r"^\(\d+\.\d+\) ", "", ln) for ln in lines]
     assert frames == ["vcan0 123#DEADBEEF", "vcan0 1ABCDE0F#01"], lines
