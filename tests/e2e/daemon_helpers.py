@@ -15,6 +15,7 @@ import json
 import math
 import os
 import re
+import shutil
 import signal
 import socket
 import subprocess
@@ -376,6 +377,39 @@ def offline_run(config: Path, table: Any, k_first: int, n: int, *, tau_quantum: 
     plant.set_state([0.0, 0.0, 0.0, 0.0], 0.0)
     return simulate(plant, axis, table, n * period, dt=period, delay=1, feedback="motor",
                     t0=k_first * period, tau_quantum=tau_quantum)
+
+
+def run_guest_in_vm(guest: Path, tmp_path: Path, name: str,
+                    timeout: float) -> tuple[Any, Path, str]:
+    """Run a guest script (``guest --out DIR``) in one VM with vcan0 and candump; keep its
+    files in out/hil/<name>/ and the candump log in out/hil/candump-<name>.log (copied before
+    any assert, so they survive a failure). Returns (VMResult, the guest's out dir, output)."""
+    from vm import run_in_vm  # hil/ (tests/e2e/conftest.py puts it on sys.path)
+
+    import servo_rt
+
+    out = tmp_path / "guest"
+    env = {
+        "PATH": f"{Path(sys.executable).parent}:/usr/sbin:/usr/bin:/sbin:/bin",
+        "PYTHONPATH": str(Path(servo_rt.__file__).resolve().parents[1]),
+        "PYTHONDONTWRITEBYTECODE": "1",
+        "PYTHONUNBUFFERED": "1",
+    }
+    r = run_in_vm([sys.executable, str(guest), "--out", str(out)], rwdir=tmp_path,
+                  timeout=timeout, env=env, cwd=tmp_path)
+    output = f"exit {r.returncode} after {r.duration:.1f} s\n--- stdout\n{r.stdout}\n" \
+             f"--- stderr\n{r.stderr}"
+    keep_root = REPO / "out" / "hil"
+    keep = keep_root / name
+    shutil.rmtree(keep, ignore_errors=True)
+    keep.mkdir(parents=True, exist_ok=True)
+    if (tmp_path / "candump.log").exists():
+        shutil.copyfile(tmp_path / "candump.log", keep_root / f"candump-{name}.log")
+    for p in out.rglob("*"):
+        if p.is_file():
+            shutil.copyfile(p, keep / p.name)
+    (keep / "guest-output.txt").write_text(output)
+    return r, out, output
 
 
 # ------------------------------------------------------------------------------ VM guest

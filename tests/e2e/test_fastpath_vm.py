@@ -17,19 +17,16 @@ from __future__ import annotations
 import itertools
 import json
 import re
-import shutil
-import sys
 from collections import Counter
 from pathlib import Path
 from typing import Any
 
 import pytest
-from vm import run_in_vm, vm_available
+from vm import vm_available
 
-import servo_rt
 from servo_rt.drive.process import read_step_log
 
-from .daemon_helpers import RAD_PER_COUNT, VM_HOLD_S, VM_MOVE
+from .daemon_helpers import RAD_PER_COUNT, VM_HOLD_S, VM_MOVE, run_guest_in_vm
 
 REPO = Path(__file__).resolve().parents[2]
 GUEST = Path(__file__).with_name("fastpath_guest.py")
@@ -42,36 +39,12 @@ _ok, _why = vm_available()
 _LINE = re.compile(r"^\((\d+\.\d+)\) (\S+) ([0-9A-F]{3})#([0-9A-F]*)$")
 
 
-def _keep(rwdir: Path, run: Path, guest_output: str) -> Path:
-    keep = KEEP / NAME
-    shutil.rmtree(keep, ignore_errors=True)
-    keep.mkdir(parents=True, exist_ok=True)
-    log = KEEP / f"candump-{NAME}.log"
-    if (rwdir / "candump.log").exists():
-        shutil.copyfile(rwdir / "candump.log", log)
-    for p in run.rglob("*"):
-        if p.is_file():
-            shutil.copyfile(p, keep / p.name)
-    (keep / "guest-output.txt").write_text(guest_output)
-    return log
-
-
 @pytest.mark.vm
 @pytest.mark.slow
 @pytest.mark.skipif(not _ok, reason=_why)
 def test_daemon_move_with_the_c_fast_path_over_vcan0(tmp_path: Path) -> None:
-    out = tmp_path / "guest"
-    env = {
-        "PATH": f"{Path(sys.executable).parent}:/usr/sbin:/usr/bin:/sbin:/bin",
-        "PYTHONPATH": str(Path(servo_rt.__file__).resolve().parents[1]),
-        "PYTHONDONTWRITEBYTECODE": "1",
-        "PYTHONUNBUFFERED": "1",
-    }
-    r = run_in_vm([sys.executable, str(GUEST), "--out", str(out)], rwdir=tmp_path,
-                  timeout=VM_TIMEOUT, env=env, cwd=tmp_path)
-    output = f"exit {r.returncode} after {r.duration:.1f} s\n--- stdout\n{r.stdout}\n" \
-             f"--- stderr\n{r.stderr}"
-    log = _keep(tmp_path, out, output)
+    r, out, output = run_guest_in_vm(GUEST, tmp_path, NAME, VM_TIMEOUT)
+    log = KEEP / f"candump-{NAME}.log"
     res_file = out / "result.json"
     assert res_file.exists(), output[-4000:]
     res: dict[str, Any] = json.loads(res_file.read_text())
