@@ -37,6 +37,30 @@ def table_at(table: SegmentTable, i: int, tau: np.ndarray) -> np.ndarray:
     return table.evaluate(np.minimum(t, table.t0[i] + table.T[i] * (1 - 1e-15)))[:, :4]
 
 
+class TwoSegmentSystem:
+    """Boundary conditions on two polynomials in local time: unknowns are their coefficients
+    (n1 of the first, n2 of the second); each equation is a row on either or both."""
+
+    def __init__(self, n1: int, n2: int) -> None:
+        self.n1, self.n2 = n1, n2
+        self.rows: list[np.ndarray] = []
+        self.rhs: list[float] = []
+
+    def eq(self, r1: np.ndarray | None, r2: np.ndarray | None, value: float) -> None:
+        row = np.zeros(self.n1 + self.n2)
+        if r1 is not None:
+            row[: self.n1] = r1
+        if r2 is not None:
+            row[self.n1:] = r2
+        self.rows.append(row)
+        self.rhs.append(value)
+
+    def solve(self, n: int) -> np.ndarray:
+        A = np.array(self.rows)
+        assert A.shape == (n, n)
+        return np.linalg.solve(A, np.array(self.rhs))
+
+
 def assert_close(a: np.ndarray, b: np.ndarray, rtol: float = 1e-8) -> None:
     scale = np.maximum(np.abs(b).max(axis=0), 1.0)
     assert np.all(np.abs(a - b) <= rtol * scale), np.abs(a - b).max(axis=0) / scale
@@ -66,16 +90,8 @@ def test_case2_against_13_equations(p1: Waypoint, p2: Waypoint, p3: Waypoint) ->
     assert list(table.degree) == [6, 5]
     T1, T2 = p1.T, p2.T
     n1, n2 = 7, 6  # sextic, quintic coefficients
-    rows, rhs = [], []
-
-    def eq(r1: np.ndarray | None, r2: np.ndarray | None, value: float) -> None:
-        row = np.zeros(n1 + n2)
-        if r1 is not None:
-            row[:n1] = r1
-        if r2 is not None:
-            row[n1:] = r2
-        rows.append(row)
-        rhs.append(value)
+    system = TwoSegmentSystem(n1, n2)
+    eq = system.eq
 
     for n, x in enumerate(p1.state()):
         eq(deriv_row(0, 6, n), None, x)
@@ -85,9 +101,7 @@ def test_case2_against_13_equations(p1: Waypoint, p2: Waypoint, p3: Waypoint) ->
         eq(None, deriv_row(T2, 5, n), x)
     for n in (1, 2, 3):
         eq(deriv_row(T1, 6, n), -deriv_row(0, 5, n), 0.0)
-    A = np.array(rows)
-    assert A.shape == (13, 13)
-    sol = np.linalg.solve(A, np.array(rhs))
+    sol = system.solve(13)
     assert_close(table_at(table, 0, np.linspace(0, T1, 7)), local_eval(sol[:n1], np.linspace(0, T1, 7)))
     assert_close(table_at(table, 1, np.linspace(0, T2, 7)), local_eval(sol[n1:], np.linspace(0, T2, 7)))
 
@@ -99,16 +113,8 @@ def test_case3_against_10_equations(p1: Waypoint, p2: Waypoint, p3: Waypoint,
     assert list(table.degree[:2]) == [5, 3]
     T1, T2 = p1.T, p2.T
     n1, n2 = 6, 4
-    rows, rhs = [], []
-
-    def eq(r1: np.ndarray | None, r2: np.ndarray | None, value: float) -> None:
-        row = np.zeros(n1 + n2)
-        if r1 is not None:
-            row[:n1] = r1
-        if r2 is not None:
-            row[n1:] = r2
-        rows.append(row)
-        rhs.append(value)
+    system = TwoSegmentSystem(n1, n2)
+    eq = system.eq
 
     for n, x in enumerate(p1.state()):
         eq(deriv_row(0, 5, n), None, x)
@@ -117,9 +123,7 @@ def test_case3_against_10_equations(p1: Waypoint, p2: Waypoint, p3: Waypoint,
     eq(None, deriv_row(T2, 3, 0), p3.q)
     for n in (1, 2, 3):
         eq(deriv_row(T1, 5, n), -deriv_row(0, 3, n), 0.0)
-    A = np.array(rows)
-    assert A.shape == (10, 10)
-    sol = np.linalg.solve(A, np.array(rhs))
+    sol = system.solve(10)
     assert_close(table_at(table, 0, np.linspace(0, T1, 7)), local_eval(sol[:n1], np.linspace(0, T1, 7)))
     assert_close(table_at(table, 1, np.linspace(0, T2, 7)), local_eval(sol[n1:], np.linspace(0, T2, 7)))
     # the state the cubic reaches at P3 starts the next group (a septic to P4)

@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+from typing import Any
 
 from servo_rt.errors import InputError
 
@@ -44,17 +45,7 @@ def run_loop(args: argparse.Namespace) -> int:
                            cpu=args.cpu, mlock=not args.no_mlock, rounds=args.rounds,
                            switch_interval_s=args.switch_interval, cyclictest=not args.no_cyclictest,
                            progress=progress)
-    print(report.table())
-    if args.json:
-        report.write_json(args.json)
-        print(f"wrote {args.json}", file=sys.stderr)
-    if args.plot:
-        if report.plot(args.plot):
-            print(f"wrote {args.plot}", file=sys.stderr)
-        else:
-            print("bench loop: matplotlib not installed; no plot (pip install servo-rt[plot])",
-                  file=sys.stderr)
-    return 0
+    return _emit(report, args, "loop")
 
 
 DAEMON_DOC = """Jitter of the real daemon loop while a client streams waypoints and polls status.
@@ -124,6 +115,11 @@ def run_daemon(args: argparse.Namespace) -> int:
                             plant_priority=args.plant_priority, status_hz=args.status_hz,
                             config=args.config, cyclictest=not args.no_cyclictest,
                             progress=progress)
+    return _emit(report, args, "daemon")
+
+
+def _emit(report: Any, args: argparse.Namespace, name: str) -> int:
+    """Print the table; write the JSON report and the plot if asked."""
     print(report.table(), flush=True)
     if args.json:
         report.write_json(args.json)
@@ -132,8 +128,8 @@ def run_daemon(args: argparse.Namespace) -> int:
         if report.plot(args.plot):
             print(f"wrote {args.plot}", file=sys.stderr)
         else:
-            print("bench daemon: matplotlib not installed; no plot (pip install servo-rt[plot])",
-                  file=sys.stderr)
+            print(f"bench {name}: matplotlib not installed; no plot (pip install "
+                  "servo-rt[plot])", file=sys.stderr)
     return 0
 
 
