@@ -300,7 +300,7 @@ def timing_fault(status: Mapping[str, Any]) -> str | None:
     f = status.get("fault")
     if status.get("state") != "FAULT" or not f:
         return None
-    if f["reason"] in TIMING_FAULTS or (f["reason"] == "emcy" and
+    if f["reason"] in TIMING_FAULTS or (f["reason"] in ("emcy", "drive-fault") and
                                         any(c in f["detail"] for c in TIMING_EMCY)):
         return f"{f['reason']}: {f['detail']}"
     return None
@@ -424,7 +424,7 @@ VM_OVERRIDES: dict[str, dict[str, Any]] = {
     "bus": {"interface": "socketcan", "channel": "vcan0"},
     "loop": {"period_s": VM_PERIOD, "overrun_fault_after": 0, "feedback_timeout_ticks": 50,
              "tpdo_wait": 0.5, "switch_interval_s": 0.0},
-    "axes": {"heartbeat_timeout_s": 3.0},
+    "axes": {"heartbeat_timeout_s": 3.0, "sync_timeout_s": 3.0},  # emulated VM: long stalls
     "axes.pid": {"kp": _J * _W**2, "ki": _J * _W**3 / 10, "kd": 2 * 0.7 * _J * _W,
                  "d_tau": VM_PERIOD},
     "axes.limits": {"following_error_rad": 30.0, "torque_saturation_s": 2.0},

@@ -67,13 +67,11 @@ POS_TOL_COUNTS = 3
 # position while the reference runs on (measured under load: 11 TPDOs missing in a row, a
 # following error of 1.47 rad, torque saturated, the arm at 1048 rad/s): the control result
 # then depends on the VM's scheduling, so scenarios that check it run in lockstep.
-# Catching up, the daemon sends SYNC+RPDO as fast as the drive answers, and the plant process
-# (drive/process.py run_drive) only produces heartbeats when its receive queue is empty: the
-# heartbeat timeout is raised from 0.1 s to 1 s (measured: heartbeat-lost FAULT at 0.1 s).
-# The wait stays below the drive's SYNC watchdog (DriveLink: max(2 ms, 20 periods) = 10 ms),
-# and catch-up ticks are late by design: no overrun fault.
+# The heartbeat timeout is raised from 0.1 s to 1 s and the drive's SYNC watchdog (0x2010)
+# from 10 ms to 1 s, so that a stall of this shared VM (up to ~90 ms seen) is a late tick, not
+# a fault; catch-up ticks are late by design: no overrun fault.
 LOCKSTEP = {"loop": {"tpdo_wait": 16.0, "overrun": "catch-up", "overrun_fault_after": 0},
-            "axes": {"heartbeat_timeout_s": 1.0}}
+            "axes": {"heartbeat_timeout_s": 1.0, "sync_timeout_s": 1.0}}
 
 
 def _control_time(r: Any, t: float, timeout: float = 60.0) -> dict[str, Any]:

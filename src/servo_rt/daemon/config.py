@@ -126,6 +126,8 @@ class AxisSection:
     limits: LimitsSection
     rated_torque_nm: float = 0.0        # motor rated torque (0x6076), motor side; 0: read from drive
     heartbeat_timeout_s: float = 0.1    # s without the drive's heartbeat before FAULT
+    sync_timeout_s: float = 0.0         # s without SYNC before the DRIVE faults (0x2010);
+                                        # 0: 20 periods, at least 2 ms
 
     def counts_to_rad(self, counts: float) -> float:
         """Encoder counts -> axis-side angle (rad)."""
@@ -424,6 +426,7 @@ def _axis(t: _Table) -> AxisSection:
     gear = t.number("gear_ratio", gt=0.0)
     rated = t.number("rated_torque_nm", 0.0, ge=0.0)
     hb = t.number("heartbeat_timeout_s", 0.1, gt=0.0)
+    sync_to = t.number("sync_timeout_s", 0.0, ge=0.0, le=60.0)
     enc = _encoder(t.table("encoder"))  # type: ignore[arg-type]
     pid_t = t.table("pid", required=mode == "cst")
     if mode == "csp" and pid_t is not None:
@@ -432,7 +435,7 @@ def _axis(t: _Table) -> AxisSection:
     ff = _feedforward(t.table("feedforward", required=False))
     lim = _limits(t.table("limits"))  # type: ignore[arg-type]
     t.finish()
-    return AxisSection(name, node_id, mode, side, gear, enc, pid, ff, lim, rated, hb)
+    return AxisSection(name, node_id, mode, side, gear, enc, pid, ff, lim, rated, hb, sync_to)
 
 
 def _control(t: _Table | None) -> ControlSection:

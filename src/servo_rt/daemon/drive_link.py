@@ -60,7 +60,8 @@ class DriveLink:
         self.setup = AxisSetup(mode=o.Mode.CST, period=period, bitrate=bitrate,
                                heartbeat_ms=max(1, int(axis.heartbeat_timeout_s * 1000 / 3)),
                                rpdo_timeout_syncs=max(3, int(0.01 / period)),
-                               sync_timeout_us=max(2000, int(20 * period * 1e6)))
+                               sync_timeout_us=int(axis.sync_timeout_s * 1e6)
+                               or max(2000, int(20 * period * 1e6)))
         self.cia = Cia402Axis(self.master, self.setup)
         self.scaling: Scaling | None = None
         self.cx: CyclicExchange | None = None

@@ -575,8 +575,11 @@ class Daemon:
                                                         f"{self.ax_cfg.heartbeat_timeout_s:g} s")
         state = self.sm.state
         if link.drive_fault() and state is not State.FAULT and state is not State.IDLE:
+            codes = link.new_emcy()  # the drive says why in its EMCY (sent with the fault)
+            why = f"; EMCY {', '.join(codes)}" if codes else ""
             self._fault(FaultReason.DRIVE_FAULT, f"drive statusword "
-                                                 f"0x{link.sample.statusword:04X} (fault bit)")
+                                                 f"0x{link.sample.statusword:04X} (fault bit)"
+                                                 f"{why}")
             state = State.FAULT
         return link.drive_state(), state
 
