@@ -83,6 +83,11 @@ def serve(config: str | None, socket_path: str, samples_path: str, record_ticks:
     if cfg.bus.interface == "udp_multicast" and not netns_is_private():
         raise InputError("bench daemon: udp_multicast only inside a private network namespace")
     loop = cfg.loop
+    if config is None or Path(config).resolve() == example_config_path().resolve():
+        # the example runs the per-SYNC simulated drive in catch-up; a jitter measurement wants
+        # a real drive's policy (skip what was missed) and no overrun FAULT ending the run on
+        # one stall of this shared VM
+        loop = replace(loop, overrun="skip", overrun_fault_after=0)
     if priority is not None:
         loop = replace(loop, rt_priority=priority)
     if cpu is not None:
