@@ -195,6 +195,19 @@ class CyclicExchange:
             self.stats.incomplete += 1
         return got
 
+    @property
+    def sync_index(self) -> int:
+        """Where the SYNC counter sequence stands (the next SYNC sent is the one after it)."""
+        return self._sync_i
+
+    @sync_index.setter
+    def sync_index(self, index: int) -> None:
+        self._sync_i = index % len(self._syncs)
+
+    def cycle_sent_elsewhere(self) -> None:
+        """Count a cycle whose RPDO and SYNC other code sent on this bus (the C fast path)."""
+        self._k += 1
+
     def sync(self) -> None:
         """Send the next SYNC (with its counter) without reading anything first."""
         msg = self._syncs[self._sync_i]

@@ -112,6 +112,11 @@ class LimitsSection:
     jerk_rad_s3: float = math.inf       # inf: not checked
     torque_saturation_s: float = 0.1    # s saturated in a row before FAULT
 
+    def saturation_ticks(self, period_s: float) -> int:
+        """Ticks saturated in a row before FAULT at this period (0: never)."""
+        return math.ceil(self.torque_saturation_s / period_s) if self.torque_saturation_s > 0 \
+            else 0
+
 
 @dataclass(frozen=True)
 class AxisSection:

@@ -210,13 +210,12 @@ def attach_fast_path(link: DriveLink, fast: bool | None) -> FastLink | None:
     assert link.cx is not None and link.scaling is not None
     cfg, ax = link.cfg, link.axis
     period = cfg.loop.period_s
-    sat_s = ax.limits.torque_saturation_s
     limits = LoopLimits(period_s=period, wait_s=cfg.loop.tpdo_wait * period,
                         feedback_timeout_ticks=cfg.loop.feedback_timeout_ticks,
-                        saturation_ticks=math.ceil(sat_s / period) if sat_s > 0 else 0,
+                        saturation_ticks=ax.limits.saturation_ticks(period),
                         following_error_rad=ax.limits.following_error_rad)
     ex = FastExchange(fd, ax.node_id, link.cia.plan, link.scaling, side=ax.side, limits=limits,
-                      sync_overflow=link.setup.sync_overflow, sync_index=link.cx._sync_i)
+                      sync_overflow=link.setup.sync_overflow, sync_index=link.cx.sync_index)
     log.info("CAN fast path on: the cyclic exchange runs in C on the SocketCAN socket "
              "(fd %d, node %d)", fd, ax.node_id)
     return FastLink(link, ex)
@@ -244,7 +243,7 @@ class FastLink:
             r = ex.cycle(axis, t, run, engaged, cw_idle)
         finally:
             assert cx is not None
-            cx._sync_i = ex.io.sync_index    # Python's SYNCs (close()) continue the counter
+            cx.sync_index = ex.io.sync_index  # Python's SYNCs (close()) continue the counter
         fb = ex.io.fb
         s = link.sample
         s.fresh = bool(r.fresh)
@@ -258,7 +257,7 @@ class FastLink:
         cst.complete = b[1] + st.complete
         cst.incomplete = b[2] + st.incomplete
         cst.other_frames = b[3] + st.other_frames
-        cx._k += 1
+        cx.cycle_sent_elsewhere()
         if st.dropped != self._dropped:
             link.master.dropped += st.dropped - self._dropped
             self._dropped = st.dropped

@@ -98,8 +98,7 @@ class Daemon:
         self._limits = {ax.name: Limits(lim.position_min_rad, lim.position_max_rad,
                                         lim.velocity_rad_s, lim.acceleration_rad_s2,
                                         lim.jerk_rad_s3)}
-        self.sat_ticks = math.ceil(lim.torque_saturation_s / self.period) \
-            if lim.torque_saturation_s > 0 else 0
+        self.sat_ticks = lim.saturation_ticks(self.period)
         self.feedback_timeout = cfg.loop.feedback_timeout_ticks
         self.wait_s = cfg.loop.tpdo_wait * self.period  # longest wait for a late TPDO
         # --- shared between threads (single writer each; plain attribute writes)
