@@ -15,14 +15,22 @@ LABELS = {
 }
 
 
-def pyplot() -> Any:
+def pyplot_or_none() -> Any | None:
+    """matplotlib.pyplot on the Agg backend, or None when matplotlib is not installed."""
     try:
         import matplotlib
 
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
     except ImportError:
-        raise InputError("plotting needs matplotlib: pip install 'servo-rt[plot]'") from None
+        return None
+    return plt
+
+
+def pyplot() -> Any:
+    plt = pyplot_or_none()
+    if plt is None:
+        raise InputError("plotting needs matplotlib: pip install 'servo-rt[plot]'")
     return plt
 
 

@@ -431,12 +431,10 @@ class DaemonBenchReport:
                                          default=_json_default) + "\n")
 
     def plot(self, path: str | Path) -> bool:
-        try:
-            import matplotlib
+        from servo_rt.plotting import pyplot_or_none
 
-            matplotlib.use("Agg")
-            import matplotlib.pyplot as plt
-        except ImportError:
+        plt = pyplot_or_none()
+        if plt is None:
             return False
         fig, (a1, a2) = plt.subplots(2, 1, figsize=(9, 8))
         top = 4 * self.period_s * 1e6

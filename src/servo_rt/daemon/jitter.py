@@ -409,12 +409,10 @@ class BenchReport:
 
     def plot(self, path: str | Path) -> bool:
         """Histogram PNG (log counts over latency); False if matplotlib is missing."""
-        try:
-            import matplotlib
+        from servo_rt.plotting import pyplot_or_none
 
-            matplotlib.use("Agg")
-            import matplotlib.pyplot as plt
-        except ImportError:
+        plt = pyplot_or_none()
+        if plt is None:
             return False
         fig, ax = plt.subplots(figsize=(9, 5))
         for r in self.results:
