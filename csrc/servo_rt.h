@@ -13,6 +13,7 @@
 #include "plant_cdef.h"
 #include "rtloop_cdef.h"
 #include "sim_cdef.h"
+#include "udpmc_cdef.h"
 #include "canio_cdef.h"
 
 #endif
