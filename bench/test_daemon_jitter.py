@@ -5,11 +5,12 @@ bare C clock_nanosleep loop and cyclictest in the same run (issue 5's benchmark)
 
 Runs ``servo-rt bench daemon``: the simulated drive and the daemon in their own processes inside
 a private network namespace created for the run (udp_multicast; needs root, skipped otherwise),
-30 s of streaming ``append`` requests (singular and regular waypoints, back and forth) with
+once with the C fast path (the cyclic exchange in one C call per tick, the default) and once
+with the Python exchange, each 30 s of streaming ``append`` requests (singular and regular waypoints, back and forth) with
 ``status`` polled at 20 Hz, and the bare loop and cyclictest for 15 s before and 15 s after.
 Prints the table (p50, p99, p99.9, max, overruns of wake and start latency and cycle time, in
 us) with the ratios to the bare loop of this run; the goal (the daemon's start-latency p99
-within 1.5x of the bare loop's) is reported, not asserted: a shared VM's latency varies from run
+within 1.5x of the bare loop's, judged on the C path) is reported, not asserted: a shared VM's latency varies from run
 to run (docs/benchmarks.md). Asserted: the run completed and produced the table.
 
 SERVO_RT_BENCH_DAEMON_S sets the seconds of streaming (default 30, the issue's minimum; e.g. 5
@@ -39,7 +40,7 @@ def test_daemon_jitter(benchmark, tmp_path):
         holder["p"] = subprocess.run(
             [sys.executable, "-m", "servo_rt.cli.main", "bench", "daemon", "--duration",
              repr(seconds), "--json", str(out), "-q"],
-            capture_output=True, text=True, check=False, timeout=120 + 4 * seconds)
+            capture_output=True, text=True, check=False, timeout=180 + 6 * seconds)
 
     benchmark.pedantic(run, rounds=1, iterations=1)
     p = holder["p"]
@@ -56,6 +57,10 @@ def test_daemon_jitter(benchmark, tmp_path):
         with open(os.path.join(results, "daemon_jitter.json"), "w") as f:
             json.dump(doc, f, indent=1)
     names = [r["name"] for r in doc["latency"]]
-    assert names[0] == "bare C" and "daemon start" in names
-    if doc["client"]["fault"]:  # reported (the figures cover the stream up to it), not failed
-        print(f"warning: the daemon went to FAULT during the stream: {doc['client']['fault']}")
+    assert names[0] == "bare C" and "daemon C path start" in names and \
+        "daemon Py path start" in names
+    assert doc["daemon"]["fast"]["path"] == "C fast path"
+    for path, cl in doc["client"].items():
+        if cl["fault"]:  # reported (the figures cover the stream up to it), not failed
+            print(f"warning: the {path} path daemon went to FAULT during the stream: "
+                  f"{cl['fault']}")

@@ -1,6 +1,7 @@
 /* The cyclic CANopen exchange of one CST drive in one call per tick (see canio_cdef.h). */
 #include <errno.h>
 #include <math.h>
+#include <netinet/in.h>
 #include <poll.h>
 #include <string.h>
 #include <sys/socket.h>
@@ -15,7 +16,19 @@
 #define SW_OE_MASK 0x006Fu      /* CiA 402 statusword pattern of Operation Enabled */
 #define SW_OE_VALUE 0x0027u
 
+#define UDP_RX_BUF 512        /* a python-can FD datagram is < 300 bytes */
+#define SYNC_COB 0x080u
+
 _Static_assert(sizeof(struct can_frame) == 16, "struct can_frame is 16 bytes (CAN_MTU)");
+_Static_assert(sizeof(struct sockaddr_in6) <= 28, "srt_canio.dest holds a sockaddr_in6");
+
+/* One received frame, whatever the transport. */
+typedef struct rx_frame {
+    uint32_t id;            /* 11 or 29 bit */
+    int eff, rtr, err;      /* extended, remote, error frame */
+    uint32_t len;           /* 0..8 */
+    uint8_t data[8];
+} rx_frame;
 
 static int64_t now_ns(void)
 {
@@ -50,6 +63,34 @@ int srt_canio_init(srt_canio *io, int32_t fd, int32_t node_id)
     io->fb.link_q = NAN;
     io->fb.link_acc = NAN;
     io->ferr_limit = INFINITY;
+    return SRT_OK;
+}
+
+int srt_canio_set_udp(srt_canio *io, int32_t family, const uint8_t *addr, uint32_t addr_len,
+                      uint32_t port)
+{
+    if (!io || !addr || port == 0 || port > 65535) return SRT_E_ARG;
+    memset(io->dest, 0, sizeof io->dest);
+    if (family == 4 && addr_len == 4) {
+        struct sockaddr_in a;
+        memset(&a, 0, sizeof a);
+        a.sin_family = AF_INET;
+        a.sin_port = htons((uint16_t)port);
+        memcpy(&a.sin_addr, addr, 4);
+        memcpy(io->dest, &a, sizeof a);
+        io->dest_len = (uint32_t)sizeof a;
+    } else if (family == 6 && addr_len == 16) {
+        struct sockaddr_in6 a;
+        memset(&a, 0, sizeof a);
+        a.sin6_family = AF_INET6;
+        a.sin6_port = htons((uint16_t)port);
+        memcpy(&a.sin6_addr, addr, 16);
+        memcpy(io->dest, &a, sizeof a);
+        io->dest_len = (uint32_t)sizeof a;
+    } else {
+        return SRT_E_ARG;
+    }
+    io->transport = SRT_CAN_TR_UDPMC;
     return SRT_OK;
 }
 
@@ -160,9 +201,32 @@ static void decode_tpdo(srt_canio *io, const srt_can_tpdo *p, const uint8_t *d)
     }
 }
 
-/* Read every pending frame. Returns 0, or -1 with errno set on a receive error. */
-static int drain(srt_canio *io, uint32_t *received)
+/* One frame from the socket: 1 got one, 0 nothing pending, 2 a record that is not a classic
+ * frame (dropped), -1 a receive error (errno set). */
+static int rx_one(srt_canio *io, rx_frame *f)
 {
+    if (io->transport == SRT_CAN_TR_UDPMC) {
+        uint8_t buf[UDP_RX_BUF];
+        for (;;) {
+            const ssize_t n = recv(io->fd, buf, sizeof buf, MSG_DONTWAIT | MSG_TRUNC);
+            if (n < 0) {
+                if (errno == EAGAIN || errno == EWOULDBLOCK) return 0;
+                if (errno == EINTR) continue;
+                return -1;
+            }
+            if (n == 0 || n > (ssize_t)sizeof buf) return 2;   /* empty or truncated datagram */
+            srt_udpmc_frame m;
+            if (srt_udpmc_decode(buf, (uint32_t)n, &m) != SRT_OK || m.fd || m.len > 8) return 2;
+            f->id = m.can_id;
+            f->eff = m.extended != 0;
+            f->rtr = m.remote != 0;
+            f->err = m.error != 0;
+            f->len = m.len;
+            memset(f->data, 0, sizeof f->data);
+            memcpy(f->data, m.data, m.len);
+            return 1;
+        }
+    }
     union {
         struct can_frame cf;
         struct canfd_frame fd;
@@ -175,52 +239,91 @@ static int drain(srt_canio *io, uint32_t *received)
             return -1;
         }
         if (n == 0) return 0;   /* end of file on a stream/seqpacket stand-in: nothing more */
-        if (n != (ssize_t)CAN_MTU || buf.cf.len > 8) {   /* FD frames, odd records */
+        if (n != (ssize_t)CAN_MTU || buf.cf.len > 8) return 2;   /* FD frames, odd records */
+        const canid_t id = buf.cf.can_id;
+        f->eff = (id & CAN_EFF_FLAG) != 0;
+        f->rtr = (id & CAN_RTR_FLAG) != 0;
+        f->err = (id & CAN_ERR_FLAG) != 0;
+        f->id = f->eff ? (id & CAN_EFF_MASK) : (id & CAN_SFF_MASK);
+        f->len = buf.cf.len;
+        memcpy(f->data, buf.cf.data, 8);
+        return 1;
+    }
+}
+
+/* Read every pending frame. Returns 0, or -1 with errno set on a receive error. */
+static int drain(srt_canio *io, uint32_t *received)
+{
+    for (;;) {
+        rx_frame fr;
+        const int got = rx_one(io, &fr);
+        if (got < 0) return -1;
+        if (got == 0) return 0;
+        if (got == 2) {
             ++io->stats.dropped;
             continue;
         }
         const int64_t stamp = now_ns();
-        const canid_t id = buf.cf.can_id;
-        if (!(id & (CAN_EFF_FLAG | CAN_RTR_FLAG | CAN_ERR_FLAG))) {
-            const uint32_t cob = id & CAN_SFF_MASK;
-            uint32_t i = 0;
-            while (i < io->n_tpdo && io->tpdo[i].cob_id != cob) ++i;
-            if (i < io->n_tpdo) {
-                if (buf.cf.len < io->tpdo[i].size) {
-                    ++io->stats.dropped;
-                } else {
-                    decode_tpdo(io, &io->tpdo[i], buf.cf.data);
-                    io->fb.stamp_ns = stamp;
-                    *received |= 1u << i;
-                    ++io->stats.tpdos;
-                }
-                continue;
-            }
-            ++io->stats.other_frames;
-            if (io->n_other < SRT_CAN_OTHER_CAP) {
-                srt_can_rx *r = &io->other[io->n_other++];
-                r->can_id = cob;
-                r->len = buf.cf.len;
-                memcpy(r->data, buf.cf.data, 8);
-                r->stamp_ns = stamp;
-            } else {
-                ++io->stats.other_lost;
-            }
-        } else {
+        if (fr.eff || fr.rtr || fr.err) {
             ++io->stats.other_frames;   /* error, remote or extended frames: not CANopen's */
+            continue;
+        }
+        const uint32_t cob = fr.id;
+        uint32_t i = 0;
+        while (i < io->n_tpdo && io->tpdo[i].cob_id != cob) ++i;
+        if (i < io->n_tpdo) {
+            if (fr.len < io->tpdo[i].size) {
+                ++io->stats.dropped;
+            } else {
+                decode_tpdo(io, &io->tpdo[i], fr.data);
+                io->fb.stamp_ns = stamp;
+                *received |= 1u << i;
+                ++io->stats.tpdos;
+            }
+            continue;
+        }
+        if (io->transport == SRT_CAN_TR_UDPMC && (cob == io->rpdo_cob || cob == SYNC_COB)) {
+            ++io->stats.own;            /* multicast loops our own frames back */
+            continue;
+        }
+        ++io->stats.other_frames;
+        if (io->n_other < SRT_CAN_OTHER_CAP) {
+            srt_can_rx *r = &io->other[io->n_other++];
+            r->can_id = cob;
+            r->len = fr.len;
+            memcpy(r->data, fr.data, 8);
+            r->stamp_ns = stamp;
+        } else {
+            ++io->stats.other_lost;
         }
     }
 }
 
-static int send_frame(int fd, uint32_t cob, uint32_t len, const uint8_t *data)
+static int send_frame(const srt_canio *io, uint32_t cob, uint32_t len, const uint8_t *data)
 {
+    if (io->transport == SRT_CAN_TR_UDPMC) {
+        uint8_t buf[SRT_UDPMC_MAX_DATAGRAM];
+        const int n = srt_udpmc_encode(cob, 0, data, len, 0.0, buf, (uint32_t)sizeof buf);
+        if (n <= 0) {
+            errno = EINVAL;
+            return -1;
+        }
+        for (;;) {
+            const ssize_t w = sendto(io->fd, buf, (size_t)n, MSG_DONTWAIT | MSG_NOSIGNAL,
+                                     (const struct sockaddr *)io->dest, io->dest_len);
+            if (w == n) return 0;
+            if (w < 0 && errno == EINTR) continue;
+            if (w >= 0) errno = EMSGSIZE;
+            return -1;
+        }
+    }
     struct can_frame cf;
     memset(&cf, 0, sizeof cf);
     cf.can_id = cob;
     cf.len = (uint8_t)len;
     if (len) memcpy(cf.data, data, len);
     for (;;) {
-        const ssize_t n = send(fd, &cf, sizeof cf, MSG_DONTWAIT | MSG_NOSIGNAL);
+        const ssize_t n = send(io->fd, &cf, sizeof cf, MSG_DONTWAIT | MSG_NOSIGNAL);
         if (n == (ssize_t)sizeof cf) return 0;
         if (n < 0 && errno == EINTR) continue;
         if (n >= 0) errno = EMSGSIZE;
@@ -236,7 +339,10 @@ int srt_can_cycle(srt_canio *io, srt_axis *ax, srt_tick_out *tick, double t, int
     if (!io->configured) return SRT_E_STATE;
     if (run && (!ax || !tick || !isfinite(t))) return SRT_E_ARG;
     if (cw_idle > 0xFFFF) return SRT_E_ARG;
-    const int64_t t_entry = io->wait_ns > 0 ? now_ns() : 0;
+    if (io->transport == SRT_CAN_TR_UDPMC && io->dest_len == 0) return SRT_E_STATE;
+    const int64_t t_entry = now_ns();
+    res->t = t;
+    res->start_ns = t_entry;
 
     /* 1. receive */
     io->n_other = 0;
@@ -342,7 +448,7 @@ int srt_can_cycle(srt_canio *io, srt_axis *ax, srt_tick_out *tick, double t, int
                              (uint8_t)((uint16_t)tq & 0xFF), (uint8_t)((uint16_t)tq >> 8)};
     res->controlword = cw;
     res->torque_permille = permille;
-    if (send_frame(io->fd, io->rpdo_cob, 4, rpdo) < 0) {
+    if (send_frame(io, io->rpdo_cob, 4, rpdo) < 0) {
         res->sys_errno = errno;
         res->sys_where = 3;
         return SRT_E_SYS;
@@ -350,7 +456,7 @@ int srt_can_cycle(srt_canio *io, srt_axis *ax, srt_tick_out *tick, double t, int
     res->sent = 1;
     uint8_t counter = 0;
     if (io->sync_overflow >= 2) counter = (uint8_t)(io->sync_index + 1);
-    if (send_frame(io->fd, 0x080, counter ? 1 : 0, &counter) < 0) {
+    if (send_frame(io, SYNC_COB, counter ? 1 : 0, &counter) < 0) {
         res->sys_errno = errno;
         res->sys_where = 4;
         return SRT_E_SYS;
@@ -358,5 +464,23 @@ int srt_can_cycle(srt_canio *io, srt_axis *ax, srt_tick_out *tick, double t, int
     if (io->sync_overflow >= 2) io->sync_index = (io->sync_index + 1) % io->sync_overflow;
     res->sync_counter = counter;
     res->sent = 2;
+    res->done_ns = now_ns();
     return SRT_OK;
+}
+
+int srt_can_wait_cycle(srt_rtloop *L, int64_t prev_start_ns, srt_tick_timing *timing,
+                       srt_canio *io, srt_axis *ax, srt_tick_out *tick, double period_s,
+                       int32_t run, int32_t engaged, uint32_t cw_idle, srt_can_result *res)
+{
+    if (!L || !timing || !io || !res || !(isfinite(period_s) && period_s > 0.0))
+        return SRT_E_ARG;
+    const int rc = srt_rtloop_wait(L, prev_start_ns, timing);
+    if (rc != SRT_OK) {
+        memset(res, 0, sizeof *res);
+        res->sys_errno = rc == SRT_E_SYS ? errno : 0;
+        res->sys_where = 5;
+        return rc;
+    }
+    return srt_can_cycle(io, ax, tick, (double)timing->index * period_s, run, engaged, cw_idle,
+                         res);
 }

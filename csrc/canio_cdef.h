@@ -18,9 +18,20 @@
  * drive fault bit, tick error, following error, torque saturated too long, non-finite torque);
  * as zero with `cw_idle` when not ticking. The caller does the rest of the bookkeeping.
  *
- * The fd is only used with recv/send/ppoll, so any socket carrying struct can_frame records
- * (16 bytes) works: a CAN_RAW socket, or an AF_UNIX SOCK_SEQPACKET socketpair in tests.
- * Nothing allocates; the system calls are the I/O itself. Units: rad, N*m, s, ns. */
+ * Transports (srt_canio.transport): SRT_CAN_TR_RAW (default): the fd carries struct can_frame
+ * records (16 bytes): a CAN_RAW socket, or an AF_UNIX SOCK_SEQPACKET socketpair in tests.
+ * SRT_CAN_TR_UDPMC (srt_canio_set_udp): the fd is python-can's udp_multicast socket; each
+ * datagram is one frame in python-can's msgpack format (udpmc_cdef.h), frames are sent to the
+ * group with sendto(). Own frames that come back (RPDO1 and SYNC: multicast loops them back)
+ * are dropped and counted in stats.own.
+ * The fd is only used with recv/send/sendto/ppoll. Nothing allocates; the system calls are
+ * the I/O itself. Units: rad, N*m, s, ns.
+ *
+ * srt_can_wait_cycle() is srt_rtloop_wait() and srt_can_cycle() in ONE call: the frames go
+ * out right after the wake-up, whoever holds the GIL (cffi releases it for the call). */
+
+#define SRT_CAN_TR_RAW       0      /* struct can_frame records */
+#define SRT_CAN_TR_UDPMC     1      /* python-can udp_multicast datagrams */
 
 #define SRT_CAN_MAX_TPDO     4
 #define SRT_CAN_MAX_ENTRIES  8
@@ -99,11 +110,15 @@ typedef struct srt_can_stats {
     uint64_t dropped;       /* TPDO shorter than its mapping, FD or odd-sized records */
     uint64_t other_lost;    /* non-TPDO frames beyond SRT_CAN_OTHER_CAP in one cycle */
     uint64_t polls;         /* ppoll waits for a late TPDO1 */
+    uint64_t own;           /* own RPDO1/SYNC frames looped back to us (UDPMC), dropped */
 } srt_can_stats;
 
 typedef struct srt_canio {
     int32_t fd;
     int32_t node_id;
+    int32_t transport;          /* SRT_CAN_TR_* */
+    uint32_t dest_len;          /* UDPMC: bytes of the group's socket address in dest */
+    uint8_t dest[28];           /* UDPMC: struct sockaddr_in / sockaddr_in6 of the group */
     uint32_t n_tpdo;
     srt_can_tpdo tpdo[4];
     /* RPDO1 (CST: controlword u16 @0, target torque i16 @2) and SYNC */
@@ -152,7 +167,10 @@ typedef struct srt_can_result {
     uint32_t sync_counter;      /* sent in SYNC (0: none) */
     int32_t sent;               /* frames sent (2 when all went out) */
     int32_t sys_errno;          /* errno of a failed recv/send/ppoll (rc SRT_E_SYS), else 0 */
-    int32_t sys_where;          /* 1 recv, 2 ppoll, 3 send RPDO1, 4 send SYNC */
+    int32_t sys_where;          /* 1 recv, 2 ppoll, 3 send RPDO1, 4 send SYNC, 5 sleep */
+    double t;                   /* control time of the tick (s) */
+    int64_t start_ns;           /* CLOCK_MONOTONIC when the exchange began */
+    int64_t done_ns;            /* ... and when the SYNC had gone out (0 if it did not) */
 } srt_can_result;
 
 /* Zero *io and take the socket and node-ID (1..127). */
@@ -161,6 +179,10 @@ int srt_canio_init(srt_canio *io, int32_t fd, int32_t node_id);
  * in order (<= 8 bytes). Its bit in srt_can_result.received is its position (0 first). */
 int srt_canio_add_tpdo(srt_canio *io, uint32_t cob_id, uint32_t n, const uint8_t *types,
                        const uint8_t *fields);
+/* Switch the fd to python-can's udp_multicast datagrams sent to group `addr` (family 4:
+ * 4 bytes, family 6: 16 bytes, network order) and `port` (1..65535). */
+int srt_canio_set_udp(srt_canio *io, int32_t family, const uint8_t *addr, uint32_t addr_len,
+                      uint32_t port);
 /* The rest of the configuration (see the struct); sync_index is the next counter - 1, to
  * continue a counter someone else started. Sets configured = 1. */
 int srt_canio_configure(srt_canio *io, uint32_t rpdo_cob, uint32_t sync_overflow,
@@ -174,3 +196,9 @@ int srt_canio_permille(const srt_canio *io, double tau_axis, int32_t *permille);
  * the frames after it not sent; errno in res->sys_errno). */
 int srt_can_cycle(srt_canio *io, srt_axis *ax, srt_tick_out *tick, double t, int32_t run,
                   int32_t engaged, uint32_t cw_idle, srt_can_result *res);
+/* srt_rtloop_wait(L, prev_start_ns, timing) (see rtloop_cdef.h), then srt_can_cycle() at
+ * t = timing->index * period_s, at once. A failed sleep returns its code with sys_where 5
+ * and sends nothing. */
+int srt_can_wait_cycle(srt_rtloop *L, int64_t prev_start_ns, srt_tick_timing *timing,
+                       srt_canio *io, srt_axis *ax, srt_tick_out *tick, double period_s,
+                       int32_t run, int32_t engaged, uint32_t cw_idle, srt_can_result *res);

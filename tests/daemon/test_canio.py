@@ -406,14 +406,22 @@ def test_bad_configuration_is_refused(pair: Pair) -> None:
 
 
 # --------------------------------------------------------------------------- DriveLink glue
-def test_fast_path_only_on_socketcan(monkeypatch: pytest.MonkeyPatch) -> None:
+def test_fast_path_only_on_socketcan_or_udp_multicast(monkeypatch: pytest.MonkeyPatch) -> None:
     bus = can.Bus(interface="virtual", channel="srt-canio-test")
     try:
         link = SimpleNamespace(master=SimpleNamespace(bus=bus), axis=SimpleNamespace(mode="cst"),
-                               cfg=SimpleNamespace(source="axis.toml"))
+                               cfg=SimpleNamespace(source="axis.toml",
+                                                   loop=SimpleNamespace(exchange="auto")))
         monkeypatch.delenv(fastpath.ENV, raising=False)
-        assert fastpath.wanted(None) is False
+        # the configuration decides unless the environment or the caller says otherwise
+        assert fastpath.wanted(None) is None
+        assert fastpath.wanted(None, "c") is True and fastpath.wanted(None, "python") is False
+        assert fastpath.attach_fast_path(link, None) is None           # type: ignore[arg-type]
+        link.cfg.loop.exchange = "c"
+        with pytest.raises(InputError, match="loop.exchange.*required"):
+            fastpath.attach_fast_path(link, None)                      # type: ignore[arg-type]
         monkeypatch.setenv(fastpath.ENV, "auto")
+        assert fastpath.wanted(None, "c") is None
         assert fastpath.attach_fast_path(link, None) is None           # type: ignore[arg-type]
         with pytest.raises(InputError, match="SocketcanBus"):
             fastpath.attach_fast_path(link, True)                      # type: ignore[arg-type]

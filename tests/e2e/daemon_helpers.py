@@ -423,7 +423,9 @@ _W = 2 * math.pi * 5.0
 VM_OVERRIDES: dict[str, dict[str, Any]] = {
     "bus": {"interface": "socketcan", "channel": "vcan0"},
     "loop": {"period_s": VM_PERIOD, "overrun_fault_after": 0, "feedback_timeout_ticks": 50,
-             "tpdo_wait": 0.5, "switch_interval_s": 0.0},
+             "tpdo_wait": 0.5, "switch_interval_s": 0.0,
+             # the Python exchange here; test_fastpath_vm.py runs the C one (SERVO_RT_CAN_FAST=1)
+             "exchange": "python"},
     "axes": {"heartbeat_timeout_s": 3.0, "sync_timeout_s": 3.0},  # emulated VM: long stalls
     "axes.pid": {"kp": _J * _W**2, "ki": _J * _W**3 / 10, "kd": 2 * 0.7 * _J * _W,
                  "d_tau": VM_PERIOD},

@@ -87,14 +87,29 @@ def _move(r: Any, q: float, T: float) -> dict[str, Any]:
 
 
 # ============================================================================ 1 + 2: lockstep run
-@pytest.fixture(scope="module")
-def lockstep(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
-    """One enable + septic move 0 -> 162 rad in 0.82 s + hold, SIGTERM; the files."""
+def _with_exchange(cfg: dict[str, Any], exchange: str) -> dict[str, Any]:
+    """cfg with [loop] exchange set: "c" (the C fast path, one call per tick) or "python"."""
+    return {**cfg, "loop": {**cfg.get("loop", {}), "exchange": exchange}}
+
+
+def _check_exchange(r: Any, exchange: str) -> None:
+    """The daemon ran the exchange asked for (it logs the fast path at start)."""
+    assert ("CAN fast path on" in r.daemon_output()) == (exchange == "c"), r.daemon_output()
+
+
+@pytest.fixture(scope="module", params=["c", "python"])
+def lockstep(request: pytest.FixtureRequest,
+             tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    """One enable + septic move 0 -> 162 rad in 0.82 s + hold, SIGTERM; the files. Once with
+    each cyclic exchange ([loop] exchange)."""
     check_state_names()
-    tmp = tmp_path_factory.mktemp("lockstep")
+    exchange = request.param
+    tmp = tmp_path_factory.mktemp(f"lockstep-{exchange}")
 
     def scenario(attempt: int) -> dict[str, Any]:
-        with NetNamespace() as ns, rig(ns, tmp, LOCKSTEP, name=f"try{attempt}") as r:
+        with NetNamespace() as ns, rig(ns, tmp, _with_exchange(LOCKSTEP, exchange),
+                                       name=f"try{attempt}") as r:
+            _check_exchange(r, exchange)
             r.ctl("enable")
             reply = _move(r, TARGET, MOVE_T)
             r.wait_state(("ENABLED",))
@@ -261,17 +276,20 @@ def test_sigterm_mid_move_is_a_controlled_stop(tmp_path: Path) -> None:
 
 
 # ============================================================================ 4: plant killed
-def test_plant_killed_mid_move_faults_within_3_ticks(tmp_path: Path) -> None:
+@pytest.mark.parametrize("exchange", ["c", "python"])
+def test_plant_killed_mid_move_faults_within_3_ticks(tmp_path: Path, exchange: str) -> None:
     """feedback_timeout_ticks = 3. With the example's no-wait read (tpdo_wait 0.3 periods) the
     VM's stalls made a TPDO *late* by 3+ ticks before the kill in 3 of 3 attempts while another
     servo-rt demo ran on the machine (measured): the lockstep read (wait up to 8 ms for a late
     TPDO) keeps those out, and a killed plant sends nothing, so the count of missing TPDOs is
     the same. Timing faults before the kill are still retried (3 attempts), the pre-kill phase
     is short (0.15 s of the move)."""
-    cfg = {**LOCKSTEP, "loop": {**LOCKSTEP["loop"], "feedback_timeout_ticks": 3}}
+    cfg = _with_exchange({**LOCKSTEP, "loop": {**LOCKSTEP["loop"],
+                                               "feedback_timeout_ticks": 3}}, exchange)
 
     def scenario(attempt: int) -> tuple[Any, ...]:
         with NetNamespace() as ns, rig(ns, tmp_path, cfg, name=f"try{attempt}") as r:
+            _check_exchange(r, exchange)
             r.ctl("enable")
             reply = _move(r, TARGET, MOVE_T)
             before = _control_time(r, reply["t_start"] + 0.15)

@@ -68,6 +68,7 @@ def _daemon_argv(args: argparse.Namespace) -> list[str]:
            "--in-netns"]
     if args.baseline is not None:
         out += ["--baseline", repr(args.baseline)]
+    out += ["--path", args.path]
     for opt in ("config", "json", "plot"):
         v = getattr(args, opt)
         if v is not None:
@@ -114,8 +115,13 @@ def run_daemon(args: argparse.Namespace) -> int:
                             idle_s=args.idle, priority=args.priority, cpu=args.cpu,
                             plant_priority=args.plant_priority, status_hz=args.status_hz,
                             config=args.config, cyclictest=not args.no_cyclictest,
-                            progress=progress)
+                            paths=_paths(args.path), progress=progress)
     return _emit(report, args, "daemon")
+
+
+def _paths(spec: str) -> tuple[str, ...]:
+    """--path: 'fast,python' -> ('fast', 'python'); names checked by run_session."""
+    return tuple(x.strip() for x in spec.split(",") if x.strip())
 
 
 def _emit(report: Any, args: argparse.Namespace, name: str) -> int:
@@ -180,6 +186,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     dp.add_argument("--cpu", type=int, default=-1, help="pin the loops to this CPU")
     dp.add_argument("--status-hz", type=_positive(float, "--status-hz"), default=20.0,
                     help="status polls per s (default 20)")
+    dp.add_argument("--path", default="fast,python",
+                    help="the daemon's cyclic exchange, one run each, in this order: 'fast' (C, "
+                         "one call per tick: the default of servo-rt run), 'python'; the goal "
+                         "is judged on the first (default fast,python)")
     dp.add_argument("--config", help="daemon axis.toml (default: the example for the "
                     "simulated drive, udp_multicast)")
     dp.add_argument("--no-cyclictest", action="store_true", help="skip cyclictest")

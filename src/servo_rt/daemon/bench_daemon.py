@@ -65,7 +65,8 @@ SOCKET_NAME = "bench-daemon.sock"
 
 def serve(config: str | None, socket_path: str, samples_path: str, record_ticks: int,
           priority: int | None = None, cpu: int | None = None,
-          switch_interval_s: float | None = None, control_priority: int = 0) -> int:
+          switch_interval_s: float | None = None, control_priority: int = 0,
+          fast: bool | None = None) -> int:
     """``servo-rt run`` with per-tick timing samples, saved to ``samples_path`` (.npz) on exit.
 
     Mirrors servo_rt.cli.cmd_run.run (config, bus, Daemon, ControlServer, SIGTERM -> controlled
@@ -97,7 +98,7 @@ def serve(config: str | None, socket_path: str, samples_path: str, record_ticks:
     cfg = replace(cfg, loop=loop, control=replace(cfg.control, socket=socket_path),
                   telemetry=replace(cfg.telemetry, file=""))
     bus = open_bus(replace(cfg.bus, allow_network=False).bus_config())
-    daemon = Daemon(cfg, bus, record_timing=record_ticks)
+    daemon = Daemon(cfg, bus, record_timing=record_ticks, fast=fast)
     install_signal_handlers(daemon)
     try:
         daemon.start()
@@ -119,8 +120,12 @@ def serve(config: str | None, socket_path: str, samples_path: str, record_ticks:
     lt = daemon.loop
     assert lt is not None
     L = lt.rtloop
+    ex = daemon.tick_extras
+    assert ex is not None
     np.savez(samples_path, wake=L.samples("wake"), start=L.samples("start"),
              cycle=L.samples("cycle"), work=L.samples("work"),
+             sync_out=ex.samples("sync_out"), python=ex.samples("python"),
+             fast=np.int64(daemon.link.fast),
              start_ns=np.int64(L.cdata.start_ns), period_ns=np.int64(L.period_ns),
              snapshot=json.dumps(L.snapshot()), warnings=json.dumps(lt.warnings),
              counters=json.dumps(daemon.counters), thread_cpu_s=json.dumps(cpu_s),
@@ -331,13 +336,14 @@ class DaemonBenchReport:
     period_s: float
     duration_s: float
     baseline_s: float
-    latency: list[Row]               # bare C, cyclictest, daemon wake, daemon start, ...
-    cycle: list[Row]                 # start-to-start: bare C, daemon
-    extra: list[Row]                 # GIL wait, work, by client activity
-    client: dict[str, Any]
-    daemon: dict[str, Any]
+    latency: list[Row]               # bare C, cyclictest, then wake/start/SYNC out per path
+    cycle: list[Row]                 # start-to-start: bare C, each daemon path
+    extra: list[Row]                 # Python begins, work, by client activity, per path
+    client: dict[str, dict[str, Any]]    # per path ("fast", "python"): what the client saw
+    daemon: dict[str, dict[str, Any]]    # per path: the daemon's counters, CPU, warnings
     machine: dict[str, Any]
     warnings: list[str] = field(default_factory=list)
+    goal_row: str = "daemon C path start"    # the latency row the goal is judged on
 
     def _row(self, name: str) -> Row | None:
         return next((r for r in self.latency if r.name == name), None)
@@ -358,58 +364,59 @@ class DaemonBenchReport:
         return out
 
     def goal(self) -> tuple[float, bool]:
-        """(daemon start-latency p99 / bare C p99, within 1.5x)."""
-        r = self.ratios().get("daemon start", {}).get("p99", math.nan)
+        """(start-latency p99 of the goal's row / bare C p99, within 1.5x)."""
+        r = self.ratios().get(self.goal_row, {}).get("p99", math.nan)
         return r, bool(r <= 1.5)
 
     def table(self) -> str:
         hz = 1 / self.period_s
-        cl = self.client
+        per = ", ".join(f"{name}: {cl.get('appends', 0)} appends {cl.get('append_hz', 0):.1f}/s "
+                        f"+ {cl.get('statuses', 0)} status {cl.get('status_hz', 0):.1f}/s"
+                        for name, cl in self.client.items())
         head = (f"daemon loop jitter at {self.period_s * 1e6:g} us ({hz:g} Hz): "
-                f"{self.duration_s:g} s streaming ({cl.get('appends', 0)} appends "
-                f"{cl.get('append_hz', 0):.1f}/s, {cl.get('statuses', 0)} status "
-                f"{cl.get('status_hz', 0):.1f}/s), baselines {self.baseline_s / 2:g} s before + "
-                f"{self.baseline_s / 2:g} s after; us")
-        cols = (f"{'latency (deadline ->)':<28}{'sched':<15}{'n':>8}{'p50':>8}{'p99':>8}"
+                f"{self.duration_s:g} s streaming per path ({per}), baselines "
+                f"{self.baseline_s / 2:g} s before + {self.baseline_s / 2:g} s after; us")
+        cols = (f"{'latency (deadline ->)':<42}{'sched':<15}{'n':>8}{'p50':>8}{'p99':>8}"
                 f"{'p99.9':>8}{'max':>9}{'overruns':>9}{'missed':>7}")
         lines = [head, cols]
 
         def line(r: Row) -> str:
             s = r.stats
             if s.n == 0:
-                return f"{r.name:<28}{r.note}"
+                return f"{r.name:<42}{r.note}"
             ov = "" if r.overruns is None else str(r.overruns)
             mi = "" if r.missed is None else str(r.missed)
-            return (f"{r.name:<28}{r.sched:<15}{s.n:>8}{s.p50_us:>8.0f}{s.p99_us:>8.0f}"
+            return (f"{r.name:<42}{r.sched:<15}{s.n:>8}{s.p50_us:>8.0f}{s.p99_us:>8.0f}"
                     f"{s.p999_us:>8.0f}{s.max_us:>9.0f}{ov:>9}{mi:>7}")
 
         lines += [line(r) for r in self.latency]
-        lines.append(f"{'cycle (start to start)':<28}")
+        lines.append(f"{'cycle (start to start)':<42}")
         lines += [line(r) for r in self.cycle]
-        lines.append(f"{'daemon, per tick':<28}")
+        lines.append(f"{'daemon, per tick':<42}")
         lines += [line(r) for r in self.extra]
         lines.append("ratio to the bare C loop of this run (wake latency):")
         for name, rr in self.ratios().items():
-            lines.append(f"  {name:<26}p50 {rr['p50']:.2f}x  p99 {rr['p99']:.2f}x  "
+            lines.append(f"  {name:<40}p50 {rr['p50']:.2f}x  p99 {rr['p99']:.2f}x  "
                          f"p99.9 {rr['p99.9']:.2f}x  max {rr['max']:.2f}x")
         g, ok = self.goal()
-        lines.append(f"goal: daemon start-latency p99 within 1.5x of the bare loop's: "
+        lines.append(f"goal: {self.goal_row}-latency p99 within 1.5x of the bare loop's: "
                      f"{g:.2f}x -> {'met' if ok else 'NOT met'}")
-        d = self.daemon
-        lines.append(f"stream: {cl.get('waypoints', 0)} waypoints, queue depth "
-                     f"{cl.get('min_depth')}..{cl.get('max_depth')}, starved in "
-                     f"{cl.get('starved_polls', 0)} polls, states {cl.get('states')}, "
-                     f"errors {len(cl.get('errors', []))}"
-                     + (f", FAULT {cl['fault']}" if cl.get("fault") else ""))
-        lines.append(f"daemon: bus {d.get('bus')}, counters {d.get('counters')}")
-        lines.append(f"daemon: CPU s by thread over its life {d.get('thread_cpu_s')}; client "
-                     f"round trip ms: append {cl.get('append_rtt_ms')}, status "
-                     f"{cl.get('status_rtt_ms')}")
+        warn = list(self.warnings)
+        for name, cl in self.client.items():
+            d = self.daemon.get(name, {})
+            lines.append(f"{name} path: stream of {cl.get('waypoints', 0)} waypoints, queue "
+                         f"depth {cl.get('min_depth')}..{cl.get('max_depth')}, starved in "
+                         f"{cl.get('starved_polls', 0)} polls, states {cl.get('states')}, "
+                         f"errors {len(cl.get('errors', []))}"
+                         + (f", FAULT {cl['fault']}" if cl.get("fault") else ""))
+            lines.append(f"{name} path: bus {d.get('bus')}, counters {d.get('counters')}")
+            lines.append(f"{name} path: CPU s by thread over its life {d.get('thread_cpu_s')}; "
+                         f"client round trip ms: append {cl.get('append_rtt_ms')}, status "
+                         f"{cl.get('status_rtt_ms')}")
+            warn += [f"{name} path: {w}" for w in d.get("warnings", [])]
+            warn += [f"{name} path: client error: {e}" for e in cl.get("errors", [])[:5]]
         lines.append(f"machine: {self.machine}")
-        for w in self.warnings + list(d.get("warnings", [])):
-            lines.append(f"warning: {w}")
-        for e in cl.get("errors", [])[:5]:
-            lines.append(f"client error: {e}")
+        lines += [f"warning: {w}" for w in warn]
         return "\n".join(lines)
 
     def as_dict(self) -> dict[str, Any]:
@@ -419,8 +426,8 @@ class DaemonBenchReport:
                 "cycle": [r.as_dict() for r in self.cycle],
                 "per_tick": [r.as_dict() for r in self.extra],
                 "ratios_to_bare": self.ratios(),
-                "goal": {"daemon_start_p99_ratio": self.goal()[0], "met": self.goal()[1],
-                         "limit": 1.5},
+                "goal": {"row": self.goal_row, "start_p99_ratio": self.goal()[0],
+                         "met": self.goal()[1], "limit": 1.5},
                 "client": self.client, "daemon": self.daemon, "machine": self.machine,
                 "warnings": self.warnings}
 
@@ -507,9 +514,8 @@ def _tail(path: Path, n: int = 15) -> str:
 def _daemon_phase(work: Path, config: str | None, period_s: float, duration_s: float,
                   idle_s: float, priority: int, cpu: int, plant_priority: int,
                   status_hz: float, append_dt: float, switch_interval_s: float | None,
-                  control_priority: int, say: Callable[[str], None]) -> tuple[dict[str, Any],
-                                                                          ClientLog, int, int,
-                                                                          int]:
+                  control_priority: int, say: Callable[[str], None],
+                  fast: bool | None = None) -> tuple[dict[str, Any], ClientLog, int, int, int]:
     """Plant + daemon + client; the daemon's samples and the tick windows."""
     from servo_rt.daemon.client import ControlClient
     from servo_rt.daemon.config import example_config_path, load_config
@@ -519,8 +525,9 @@ def _daemon_phase(work: Path, config: str | None, period_s: float, duration_s: f
     if abs(cfg.loop.period_s - period_s) > 1e-12:
         raise InputError(f"{cfg_path}: [loop].period_s = {cfg.loop.period_s:g} s, but the "
                          f"benchmark runs at --period {period_s:g} s")
-    sock = str(work / SOCKET_NAME)
-    samples = work / "daemon-samples.npz"
+    tag = {None: "auto", True: "fast", False: "python"}[fast]
+    sock = str(work / f"{tag}-{SOCKET_NAME}")
+    samples = work / f"daemon-samples-{tag}.npz"
     record = int((idle_s + duration_s + 60.0) / period_s)
     py = sys.executable
     plant_cmd = [py, "-m", "servo_rt.cli.main", "plant", "--interface", str(cfg.bus.interface),
@@ -532,7 +539,8 @@ def _daemon_phase(work: Path, config: str | None, period_s: float, duration_s: f
         plant_cmd += ["--rt-priority", str(plant_priority)]
     daemon_cmd = [py, "-m", "servo_rt.daemon.bench_daemon", "serve", "--config", cfg_path,
                   "--socket", sock, "--samples", str(samples), "--record", str(record),
-                  "--priority", str(priority), "--cpu", str(cpu)]
+                  "--priority", str(priority), "--cpu", str(cpu),
+                  "--fast", {None: "auto", True: "1", False: "0"}[fast]]
     if switch_interval_s is not None:
         daemon_cmd += ["--switch-interval", repr(switch_interval_s)]
     if control_priority:
@@ -541,17 +549,17 @@ def _daemon_phase(work: Path, config: str | None, period_s: float, duration_s: f
     try:
         say(f"daemon: starting the simulated drive and the daemon ({cfg.bus.interface} "
             f"{cfg.bus.channel})")
-        plant = _spawn(plant_cmd, work / "plant.log")
+        plant = _spawn(plant_cmd, work / f"plant-{tag}.log")
         time.sleep(1.0)
         if plant.poll() is not None:
             raise RuntimeError(f"servo-rt plant exited ({plant.returncode}):\n"
-                               f"{_tail(work / 'plant.log')}")
-        daemon = _spawn(daemon_cmd, work / "daemon.log")
+                               f"{_tail(work / f'plant-{tag}.log')}")
+        daemon = _spawn(daemon_cmd, work / f"daemon-{tag}.log")
         deadline = time.monotonic() + 30.0
         while not os.path.exists(sock):
             if daemon.poll() is not None or time.monotonic() > deadline:
                 raise RuntimeError(f"the daemon did not come up ({daemon.poll()}):\n"
-                                   f"{_tail(work / 'daemon.log')}")
+                                   f"{_tail(work / f'daemon-{tag}.log')}")
             time.sleep(0.05)
         with ControlClient(sock, timeout=5.0) as c:
             c.enable()
@@ -564,7 +572,8 @@ def _daemon_phase(work: Path, config: str | None, period_s: float, duration_s: f
         rc = _end(daemon)
         daemon = None
         if rc != 0:
-            raise RuntimeError(f"the daemon exited with {rc}:\n{_tail(work / 'daemon.log')}")
+            raise RuntimeError(f"the daemon exited with {rc}:\n"
+                               f"{_tail(work / f'daemon-{tag}.log')}")
     finally:
         _end(daemon)
         _end(plant)
@@ -599,16 +608,31 @@ def _activity(data: dict[str, Any], log: ClientLog, lo: int, hi: int) -> dict[st
     return {"append": app, "status": st & ~app, "quiet": ~(app | st)}
 
 
+PATHS = {"fast": True, "python": False}
+"""--path names: the daemon's cyclic exchange in C (one call per tick) or in Python."""
+LABEL = {"fast": "daemon C path", "python": "daemon Py path"}
+
+
 def run_session(period_s: float = 0.0005, duration_s: float = 30.0, *,
                 baseline_s: float | None = None, idle_s: float = 3.0, priority: int = 80,
                 cpu: int = -1, plant_priority: int = 70, status_hz: float = 20.0,
                 append_dt: float = 0.05, switch_interval_s: float | None = None,
                 control_priority: int = 0,
                 config: str | None = None, cyclictest: bool = True,
+                paths: Sequence[str] = ("fast", "python"),
                 progress: Callable[[str], None] | None = None) -> DaemonBenchReport:
-    """The whole benchmark; must run where the configured bus may be opened (see module doc)."""
+    """The whole benchmark; must run where the configured bus may be opened (see module doc).
+
+    ``paths``: the daemon runs once per entry ("fast": the C fast path, "python": the Python
+    cyclic exchange), one after the other, between the two halves of the baselines; the goal
+    is judged on the first."""
     from servo_rt.daemon.jitter import _hist_stats, machine_info, run_bare
 
+    for name in paths:
+        if name not in PATHS:
+            raise InputError(f"--path: unknown {name!r} (fast, python)")
+    if not paths:
+        raise InputError("--path: give at least one of fast, python")
     say = progress or (lambda s: None)
     base_s = duration_s if baseline_s is None else baseline_s
     n_half = max(1, round(base_s / 2 / period_s))
@@ -621,12 +645,16 @@ def run_session(period_s: float = 0.0005, duration_s: float = 30.0, *,
     ct: dict[int, int] = {}
     ct_over, ct_max, ct_note = 0, -math.inf, ""
     work = Path(tempfile.mkdtemp(prefix="srt-bench-daemon-"))
+    runs = []
     try:
         for phase in ("before", "daemon", "after"):
             if phase == "daemon":
-                data, log, idle0, t0, t1 = _daemon_phase(
-                    work, config, period_s, duration_s, idle_s, priority, cpu, plant_priority,
-                    status_hz, append_dt, switch_interval_s, control_priority, say)
+                for name in paths:
+                    say(f"daemon, {name} path:")
+                    runs.append((name, *_daemon_phase(
+                        work, config, period_s, duration_s, idle_s, priority, cpu,
+                        plant_priority, status_hz, append_dt, switch_interval_s,
+                        control_priority, say, fast=PATHS[name])))
                 continue
             say(f"{phase}: bare C loop ({n_half} ticks)")
             bare_parts.append(run_bare(period_s, n_half, rt))
@@ -654,33 +682,68 @@ def run_session(period_s: float = 0.0005, duration_s: float = 30.0, *,
                             note=ct_note, hist=ct))
         else:
             rows.append(Row("cyclictest", _stats(np.zeros(0)), note=ct_note))
+    cycles = [Row("bare C", _stats(bare_cycle), sched, samples_ns=bare_cycle)]
+    extra: list[Row] = []
+    clients: dict[str, Any] = {}
+    daemons: dict[str, Any] = {}
+    for name, data, log, idle0, t0, t1 in runs:
+        lat, cyc, ext, clients[name], daemons[name] = _daemon_rows(
+            LABEL[name], data, log, idle0, t0, t1, period_s, priority, duration_s)
+        if bool(data["fast"]) != PATHS[name]:
+            warnings.append(f"{LABEL[name]}: the daemon ran the "
+                            f"{'C fast' if bool(data['fast']) else 'Python'} path "
+                            f"(see its log)")
+        rows += lat
+        cycles += cyc
+        extra += ext
+    machine = machine_info()
+    machine["cpu_dma_latency"] = "held at 0 us" if dma.warning is None else "not held"
+    for p in bare_parts:
+        warnings += [w for w in p.warnings if w not in warnings]
+    return DaemonBenchReport(period_s, duration_s, base_s, rows, cycles, extra, clients,
+                             daemons, machine, warnings, goal_row=f"{LABEL[paths[0]]} start")
+
+
+def _daemon_rows(label: str, data: dict[str, Any], log: ClientLog, idle0: int, t0: int,
+                 t1: int, period_s: float, priority: int, duration_s: float
+                 ) -> tuple[list[Row], list[Row], list[Row], dict[str, Any], dict[str, Any]]:
+    """Rows of one daemon run over its streaming window (ticks t0..t1)."""
     lo, hi = t0, min(t1, len(data["wake"]))
     wake, start = data["wake"][lo:hi], data["start"][lo:hi]
     cyc = data["cycle"][max(0, lo - 1):hi - 1]  # cycle[i-1] is tick i's start - tick i-1's
     wk = data["work"][lo:hi]
-    gil = start - wake
+    sync = data["sync_out"][lo:hi]
+    py = data["python"][lo:hi]
+    sync = sync[sync >= 0]
+    fast = bool(data["fast"])
     snap = json.loads(str(data["snapshot"]))
     dsched = f"SCHED_FIFO {priority}" if priority and not json.loads(str(data["warnings"])) \
         else "see warnings"
     win_over = _overruns_in(cyc, period_s)
-    rows += [Row("daemon wake", _stats(wake), dsched, samples_ns=wake),
-             Row("daemon start", _stats(start), dsched, win_over[0], win_over[1],
-                 note="GIL included", samples_ns=start)]
+    rows = [Row(f"{label} wake", _stats(wake), dsched, samples_ns=wake),
+            Row(f"{label} start", _stats(start), dsched, win_over[0], win_over[1],
+                note="the tick's code begins: in C at the wake-up" if fast else
+                "the tick's code begins: GIL included", samples_ns=start),
+            Row(f"{label} SYNC out", _stats(sync), dsched, samples_ns=sync)]
     idle_lo, idle_hi = idle0, t0
     if idle_hi - idle_lo > 100:
         istart = data["start"][idle_lo:idle_hi]
-        rows.append(Row("daemon start, idle client", _stats(istart), dsched,
+        rows.append(Row(f"{label} start, idle", _stats(istart), dsched,
                         note="enabled, holding, no requests", samples_ns=istart))
-    cycles = [Row("bare C", _stats(bare_cycle), sched, samples_ns=bare_cycle),
-              Row("daemon", _stats(cyc), dsched, samples_ns=cyc)]
-    act = _activity(data, log, lo, hi)
-    extra = [Row("GIL wait (start - wake)", _stats(gil)), Row("work", _stats(wk))]
-    for key, label in (("append", "start, append in flight"), ("status", "start, status in flight"),
-                       ("quiet", "start, no request")):
+    cycles = [Row(label, _stats(cyc), dsched, samples_ns=cyc)]
+    data_act = dict(data)
+    act = _activity(data_act, log, lo, hi)
+    short = label.replace("daemon ", "")
+    extra = [Row(f"{short}: Python begins", _stats(py), note="GIL re-acquired after the wait"
+                 + (" + C exchange" if fast else "")),
+             Row(f"{short}: work", _stats(wk))]
+    for key, what in (("append", "append in flight"), ("status", "status in flight"),
+                      ("quiet", "no request")):
         m = act[key]
-        extra.append(Row(label, _stats(start[m]), note="no ticks"))
-    for key, label in (("append", "work, append in flight"), ("quiet", "work, no request")):
-        extra.append(Row(label, _stats(wk[act[key]]), note="no ticks"))
+        extra.append(Row(f"{short}: start, {what}", _stats(start[m]), note="no ticks"))
+    for key, what in (("append", "append in flight"), ("quiet", "no request")):
+        extra.append(Row(f"{short}: Python begins, {what}", _stats(py[act[key]]),
+                         note="no ticks"))
     wall = duration_s
     client = {"appends": len(log.appends), "statuses": len(log.statuses),
               "append_hz": len(log.appends) / wall, "status_hz": len(log.statuses) / wall,
@@ -689,16 +752,12 @@ def run_session(period_s: float = 0.0005, duration_s: float = 30.0, *,
               "max_depth": log.max_depth, "states": log.states, "fault": log.fault,
               "errors": log.errors,
               "append_rtt_ms": _rtt(log.appends), "status_rtt_ms": _rtt(log.statuses)}
-    daemon = {"ticks_window": hi - lo, "snapshot_since_start": snap,
+    daemon = {"path": "C fast path" if fast else "Python", "ticks_window": hi - lo,
+              "snapshot_since_start": snap,
               "counters": json.loads(str(data["counters"])), "bus": json.loads(str(data["bus"])),
               "thread_cpu_s": json.loads(str(data["thread_cpu_s"])),
               "warnings": json.loads(str(data["warnings"]))}
-    machine = machine_info()
-    machine["cpu_dma_latency"] = "held at 0 us" if dma.warning is None else "not held"
-    for p in bare_parts:
-        warnings += [w for w in p.warnings if w not in warnings]
-    return DaemonBenchReport(period_s, duration_s, base_s, rows, cycles, extra, client, daemon,
-                             machine, warnings)
+    return rows, cycles, extra, client, daemon
 
 
 def _rtt(iv: list[tuple[int, int]]) -> dict[str, float]:
@@ -758,9 +817,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     s.add_argument("--cpu", type=int)
     s.add_argument("--switch-interval", type=float)
     s.add_argument("--control-priority", type=int, default=0)
+    s.add_argument("--fast", choices=("0", "1", "auto"), default="auto")
     a = ap.parse_args(argv)
     return serve(a.config, a.socket, a.samples, a.record, a.priority, a.cpu, a.switch_interval,
-                 a.control_priority)
+                 a.control_priority, fast={"0": False, "1": True, "auto": None}[a.fast])
 
 
 if __name__ == "__main__":

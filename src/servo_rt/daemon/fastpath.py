@@ -1,32 +1,42 @@
-"""The C fast path of the cyclic CAN exchange on SocketCAN (csrc/canio.c).
+"""The C fast path of the cyclic CAN exchange (csrc/canio.c).
 
-On a python-can ``socketcan`` bus the loop's tick -- read the TPDOs answering the previous
-SYNC, the C axis tick, RPDO1 (controlword + target torque), SYNC -- is ONE C call on the raw
-socket python-can opened (``bus.socket.fileno()``), instead of ~13-15 Python-level I/O calls
-(select + recv per frame, sends), each of which released the GIL and let other threads in
-(docs/benchmarks.md, ``servo-rt bench daemon``). Python does the bookkeeping (state machine,
-guards, telemetry) after the frames are out; frames that are not TPDOs (heartbeat, EMCY, SDO)
-come back in a small fixed buffer and are dispatched to the :class:`~servo_rt.canopen.master.
-Master` as on the Python path.
+On a python-can ``socketcan`` bus the loop's tick -- wait for the deadline, read the TPDOs
+answering the previous SYNC, the C axis tick, RPDO1 (controlword + target torque), SYNC -- is
+ONE C call (``srt_can_wait_cycle``) on the raw socket python-can opened
+(``bus.socket.fileno()``), instead of a C wait plus ~13-15 Python-level I/O calls (select +
+recv per frame, sends), each of which released the GIL and let other threads in
+(docs/benchmarks.md, ``servo-rt bench daemon``). The frames go out right after the wake-up,
+whoever holds the GIL then. Python does the bookkeeping (state machine, guards, telemetry)
+after the frames are out and prepares the next tick's inputs; frames that are not TPDOs
+(heartbeat, EMCY, SDO) come back in a small fixed buffer and are dispatched to the
+:class:`~servo_rt.canopen.master.Master` as on the Python path.
+
+python-can's ``udp_multicast`` bus (the virtual CAN of machines without kernel CAN, used in a
+private network namespace) works the same way on its UDP socket: csrc/udpmc.c reads and
+writes python-can's msgpack datagrams, and our own RPDO1/SYNC, which multicast loops back,
+are dropped in C.
 
 What differs from the Python path (:meth:`DriveLink.read` + :meth:`DriveLink.command`):
 
-* the controlword on the way to a state is chosen from the statusword of the *previous*
-  tick (it is needed before the C call); the walk to Operation enabled takes a few ticks more;
+* the inputs of a tick (run or not, the controlword on the way to a state) are prepared at
+  the end of the previous tick, from its statusword; a request from the control socket
+  takes effect one tick later, the walk to Operation enabled takes a few ticks more;
 * guards that zero the torque in the tick they trip are evaluated in C with the same limits
   (feedback lost, drive fault bit, tick error, following error, saturation, non-finite torque);
   EMCY and heartbeat loss (checked by Python every 8 ticks) zero it from the next tick;
 * a non-finite torque is sent as zero with a fault instead of raising.
 
-``SERVO_RT_CAN_FAST=1`` makes the fast path required, ``auto`` uses it whenever the bus is
-python-can's SocketcanBus bound to one interface and the drive's RPDO1 is the CST mapping;
-unset or ``0``: off (the Python path), for now.
+``[loop] exchange`` chooses: ``"auto"`` (the default) uses the fast path whenever the bus is
+python-can's SocketcanBus bound to one interface or its UdpMulticastBus and the axis is CST;
+``"c"`` requires it (the daemon refuses to start without it), ``"python"`` keeps the Python
+exchange. ``SERVO_RT_CAN_FAST`` (``1``, ``0``, ``auto``) overrides the file.
 """
 from __future__ import annotations
 
 import logging
 import math
 import os
+import socket
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -66,7 +76,8 @@ GUARD_NAMES = {
     lib.SRT_CAN_GUARD_FOLLOWING: "following-error", lib.SRT_CAN_GUARD_SATURATED:
     "torque-saturated", lib.SRT_CAN_GUARD_NAN: "torque-not-finite",
 }
-_WHERE = {1: "receive", 2: "wait for a TPDO", 3: "transmit RPDO1", 4: "transmit SYNC"}
+_WHERE = {1: "receive", 2: "wait for a TPDO", 3: "transmit RPDO1", 4: "transmit SYNC",
+          5: "sleep until the deadline"}
 CST_RPDO1 = ((o.CONTROLWORD, 0), (o.TARGET_TORQUE, 0))
 
 
@@ -89,7 +100,7 @@ class FastExchange:
 
     def __init__(self, fd: int, node_id: int, plan: PdoPlan, scaling: Scaling, *,
                  side: str, limits: LoopLimits, sync_overflow: int = 0,
-                 sync_index: int = 0) -> None:
+                 sync_index: int = 0, udp: UdpGroup | None = None) -> None:
         if side not in ("motor", "link"):
             raise InputError(f"side: {side!r} must be 'motor' or 'link'")
         if not plan.rpdos or plan.rpdos[0].objects != CST_RPDO1:
@@ -102,6 +113,11 @@ class FastExchange:
         self.res = ffi.new("srt_can_result *")
         self.node_id = node_id
         check("srt_canio_init", lib.srt_canio_init(self.io, fd, node_id))
+        if udp is not None:
+            addr = udp.address_bytes()
+            check("srt_canio_set_udp", lib.srt_canio_set_udp(
+                self.io, udp.family, ffi.new("uint8_t[]", addr), len(addr), udp.port))
+        self.period_s = limits.period_s
         for i, spec in enumerate(plan.tpdos):
             types, fields = [], []
             for obj in spec.objects:
@@ -144,13 +160,34 @@ class FastExchange:
             rc = lib.srt_can_cycle(self.io, axis.cdata, axis.out, t, 1 if run else 0,
                                    1 if engaged else 0, cw_idle, res)
         if rc < 0:
-            if rc == lib.SRT_E_SYS:
-                e = int(res.sys_errno)
-                raise can.CanOperationError(
-                    f"C fast path: failed to {_WHERE.get(res.sys_where, '?')}: "
-                    f"{os.strerror(e)}", e)
-            check("srt_can_cycle", rc)
+            self._raise(rc, "srt_can_cycle")
         return res
+
+    def wait_cycle(self, loop: Any, prev_start_ns: int, timing: Any, axis: Axis | None,
+                   run: bool, engaged: bool, cw_idle: int) -> Any:
+        """Sleep until the next deadline of ``loop`` (a C ``srt_rtloop``, see RtLoop), then
+        :meth:`cycle` at its control time, in ONE C call; ``timing`` receives the deadline's
+        timing as ``srt_rtloop_wait`` gives it."""
+        res = self.res
+        if axis is None:
+            rc = lib.srt_can_wait_cycle(loop, prev_start_ns, timing, self.io, ffi.NULL,
+                                        ffi.NULL, self.period_s, 0, 0, cw_idle, res)
+        else:
+            rc = lib.srt_can_wait_cycle(loop, prev_start_ns, timing, self.io, axis.cdata,
+                                        axis.out, self.period_s, 1 if run else 0,
+                                        1 if engaged else 0, cw_idle, res)
+        if rc < 0:
+            self._raise(rc, "srt_can_wait_cycle")
+        return res
+
+    def _raise(self, rc: int, what: str) -> None:
+        res = self.res
+        if rc == lib.SRT_E_SYS:
+            e = int(res.sys_errno)
+            raise can.CanOperationError(
+                f"C fast path: failed to {_WHERE.get(res.sys_where, '?')}: "
+                f"{os.strerror(e)}", e)
+        check(what, rc)
 
     def other_frames(self) -> list[can.Message]:
         """The frames of the last cycle that were not TPDOs, as python-can messages."""
@@ -165,6 +202,36 @@ class FastExchange:
 
 
 # ------------------------------------------------------------------------------ DriveLink glue
+@dataclass(frozen=True)
+class UdpGroup:
+    """The multicast group python-can's udp_multicast bus sends to."""
+
+    family: int         # 4 or 6
+    address: str        # e.g. "239.74.163.2"
+    port: int
+
+    def address_bytes(self) -> bytes:
+        return socket.inet_pton(socket.AF_INET if self.family == 4 else socket.AF_INET6,
+                                self.address)
+
+
+def bus_socket(bus: object) -> tuple[int | None, UdpGroup | None, str]:
+    """(fd, None, "") of python-can's SocketcanBus bound to one interface, (fd, group, "") of
+    its UdpMulticastBus, else (None, None, why not)."""
+    if type(bus).__name__ == "UdpMulticastBus":
+        mc = getattr(bus, "_multicast", None)
+        sock = getattr(mc, "_socket", None)
+        try:
+            group = UdpGroup(int(mc.ip_version), str(mc.group), int(mc.port))  # type: ignore
+            group.address_bytes()
+            return sock.fileno(), group, ""   # type: ignore[union-attr]
+        except (AttributeError, OSError, TypeError, ValueError) as exc:
+            return None, None, (f"this python-can's UdpMulticastBus does not show its socket "
+                                f"and group as 4.x does ({exc})")
+    fd, why = socketcan_fd(bus)
+    return fd, None, why
+
+
 def socketcan_fd(bus: object) -> tuple[int | None, str]:
     """(fd, "") of python-can's SocketcanBus bound to one interface, else (None, why not)."""
     if type(bus).__name__ != "SocketcanBus" or not hasattr(bus, "socket"):
@@ -179,9 +246,10 @@ def socketcan_fd(bus: object) -> tuple[int | None, str]:
         return None, f"no socket: {exc}"
 
 
-def wanted(fast: bool | None) -> bool | None:
-    """The caller's choice, else $SERVO_RT_CAN_FAST ('0': off, '1': required, 'auto': on
-    where possible), else off (opt-in until the VM run passes: see the report)."""
+def wanted(fast: bool | None, configured: str = "auto") -> bool | None:
+    """True: required, False: off, None: on where possible. The caller's choice, else
+    $SERVO_RT_CAN_FAST ('0': off, '1': required, 'auto'), else the configuration's
+    ``[loop] exchange`` ('c': required, 'python': off, 'auto')."""
     if fast is not None:
         return fast
     v = os.environ.get(ENV, "").strip().lower()
@@ -189,22 +257,24 @@ def wanted(fast: bool | None) -> bool | None:
         return False
     if v in ("1", "yes", "on", "true"):
         return True
-    return None if v == "auto" else False
+    if v == "auto":
+        return None
+    return {"c": True, "python": False}.get(configured)
 
 
 def attach_fast_path(link: DriveLink, fast: bool | None) -> FastLink | None:
     """After boot: the fast path for ``link`` if wanted and possible (None otherwise). With
     fast=True, a reason it is not possible raises InputError."""
-    want = wanted(fast)
+    want = wanted(fast, link.cfg.loop.exchange)
     if want is False:
         return None
-    fd, why = socketcan_fd(link.master.bus)
+    fd, udp, why = bus_socket(link.master.bus)
     if fd is not None and link.axis.mode != "cst":
         fd, why = None, f"axis mode {link.axis.mode!r} (the fast path drives CST)"
     if fd is None:
         if want:
-            raise InputError(f"{link.cfg.source}: the C CAN fast path was required ({ENV}=1) "
-                             f"but {why}")
+            raise InputError(f"{link.cfg.source}: loop.exchange: the C cyclic exchange was "
+                             f"required ('c', or {ENV}=1) but {why}")
         log.info("CAN fast path off: %s", why)
         return None
     assert link.cx is not None and link.scaling is not None
@@ -215,9 +285,10 @@ def attach_fast_path(link: DriveLink, fast: bool | None) -> FastLink | None:
                         saturation_ticks=ax.limits.saturation_ticks(period),
                         following_error_rad=ax.limits.following_error_rad)
     ex = FastExchange(fd, ax.node_id, link.cia.plan, link.scaling, side=ax.side, limits=limits,
-                      sync_overflow=link.setup.sync_overflow, sync_index=link.cx.sync_index)
-    log.info("CAN fast path on: the cyclic exchange runs in C on the SocketCAN socket "
-             "(fd %d, node %d)", fd, ax.node_id)
+                      sync_overflow=link.setup.sync_overflow, sync_index=link.cx.sync_index,
+                      udp=udp)
+    log.info("CAN fast path on: the cyclic exchange runs in C on the %s socket (fd %d, "
+             "node %d)", "udp_multicast" if udp else "SocketCAN", fd, ax.node_id)
     return FastLink(link, ex)
 
 
@@ -234,16 +305,26 @@ class FastLink:
         c = link.cx.stats
         self._base = (c.cycles, c.complete, c.incomplete, c.other_frames)
 
-    def cycle(self, axis: Axis, t: float, run: bool, engaged: bool, cw_idle: int) -> Any:
-        """One tick in C; then the sample, the statistics and the other frames' dispatch."""
+    def wait_cycle(self, loop: Any, prev_start_ns: int, timing: Any, axis: Axis, run: bool,
+                   engaged: bool, cw_idle: int) -> Any:
+        """The wait for the deadline and the tick in ONE C call (FastExchange.wait_cycle);
+        then the sample, the statistics and the other frames' dispatch."""
+        try:
+            r = self.ex.wait_cycle(loop, prev_start_ns, timing, axis, run, engaged, cw_idle)
+        finally:
+            self._sync_counter()
+        return self._absorb(r)
+
+    def _sync_counter(self) -> None:
+        cx = self.link.cx
+        assert cx is not None
+        cx.sync_index = self.ex.io.sync_index  # Python's SYNCs (close()) continue the counter
+
+    def _absorb(self, r: Any) -> Any:
         link = self.link
         cx = link.cx
         ex = self.ex
-        try:
-            r = ex.cycle(axis, t, run, engaged, cw_idle)
-        finally:
-            assert cx is not None
-            cx.sync_index = ex.io.sync_index  # Python's SYNCs (close()) continue the counter
+        assert cx is not None
         fb = ex.io.fb
         s = link.sample
         s.fresh = bool(r.fresh)
@@ -272,5 +353,5 @@ def guard_name(code: int) -> str:
     return GUARD_NAMES.get(code, str(code))
 
 
-__all__ = ["ENV", "FastExchange", "FastLink", "LoopLimits", "attach_fast_path", "guard_name",
-           "socketcan_fd", "wanted"]
+__all__ = ["ENV", "FastExchange", "FastLink", "LoopLimits", "UdpGroup", "attach_fast_path",
+           "bus_socket", "guard_name", "socketcan_fd", "wanted"]

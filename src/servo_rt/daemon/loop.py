@@ -43,6 +43,12 @@ log = logging.getLogger("servo_rt.daemon")
 Cycle = Callable[[int, float], None]
 """One tick of work: ``cycle(k, t)`` with deadline index k and control time t = k*period (s)."""
 
+WaitStep = Callable[[object, int, object], int]
+"""``wait_step(rtloop_cdata, prev_start_ns, timing)``: what the loop calls instead of
+``srt_rtloop_wait`` when the time-critical part of the tick runs in C right after the wake-up
+(the C CAN fast path: ``srt_can_wait_cycle``). It returns ``srt_rtloop_wait``'s code (or
+raises); the tick then counts as started at its wake-up, and ``cycle(k, t)`` does the rest."""
+
 
 class CyclicExchange(Protocol):
     """The cyclic CAN traffic of one bus (the CAN layer, issue 4, implements it).
@@ -152,7 +158,8 @@ class ServoCycle:
 class LoopThread(threading.Thread):
     """Runs ``cycle(k, t)`` every ``period_s`` on absolute deadlines until :meth:`stop`.
 
-    ``max_ticks`` ends the loop after that many ticks (benchmarks). ``record`` keeps per-tick
+    ``wait_step`` replaces the C wait by one that also runs the time-critical part of the tick
+    (see :data:`WaitStep`). ``max_ticks`` ends the loop after that many ticks (benchmarks). ``record`` keeps per-tick
     timing samples (see :class:`RtLoop`). ``overrun_fault_after`` consecutive overruns call
     ``on_fault(-1, FaultReason.OVERRUN, ...)``. An exception in the cycle ends the loop: it is
     kept in :attr:`error` and reported through ``on_fault(-1, FaultReason.INTERNAL, ...)``
@@ -164,9 +171,10 @@ class LoopThread(threading.Thread):
                  disable_gc: bool = True, max_ticks: int | None = None,
                  overrun_fault_after: int = 0,
                  on_fault: Callable[[int, FaultReason, str], None] | None = None,
-                 name: str = "servo-rt-loop") -> None:
+                 wait_step: WaitStep | None = None, name: str = "servo-rt-loop") -> None:
         super().__init__(name=name, daemon=True)
         self.cycle = cycle
+        self.wait_step = wait_step
         self.rtloop = RtLoop(period_s, overrun, record=record)
         self.period_s = self.rtloop.period_s
         self.rt = rt or RtSettings()
@@ -206,7 +214,8 @@ class LoopThread(threading.Thread):
         timing = L.timing
         from servo_rt.daemon.rt import lib  # local names: faster in the loop
 
-        wait = lib.srt_rtloop_wait
+        fused = self.wait_step is not None
+        wait = self.wait_step if fused else lib.srt_rtloop_wait
         mono = time.monotonic_ns
         cycle = self.cycle
         period = self.period_s
@@ -220,7 +229,8 @@ class LoopThread(threading.Thread):
             self.started_loop.set()
             while not self._stop_requested and n != limit:
                 rc = wait(c, start, timing)
-                start = mono()
+                # fused: the tick began in C at the wake-up (0 tells the next wait so)
+                start = 0 if fused else mono()
                 if rc < 0:
                     raise OSError(f"srt_rtloop_wait failed ({rc})")
                 if timing.overrun:

@@ -3,7 +3,9 @@
 Threads and who owns what:
 
 * **loop thread** (:class:`~servo_rt.daemon.loop.LoopThread`, SCHED_FIFO where permitted):
-  every period SYNC -> TPDOs -> C tick -> RPDO (:meth:`Daemon.cycle`). It is the only thread
+  every period TPDOs -> C tick -> RPDO -> SYNC (:meth:`Daemon.cycle`; on the C fast path the
+  wait and that exchange are one C call, :meth:`Daemon._fast_step`, and Python does the
+  bookkeeping after the frames are out, :meth:`Daemon._cycle_fast`). It is the only thread
   that touches the C axis (queue push and reset, tick) and the bus. It takes work from
   :attr:`Daemon.inbox`, a deque (atomic under the GIL, never blocks), a few items per tick.
 * **control thread** (:class:`~servo_rt.daemon.server.ControlServer`): parses requests and
@@ -62,6 +64,35 @@ class MoveOptions:
     more: bool = False               # more waypoints will be appended to this stream
 
 
+class TickExtras:
+    """Per-tick timing samples beside RtLoop's (``record_timing``, servo-rt bench daemon), in
+    RtLoop's ring order: when the SYNC had gone out, and when the tick's Python code began
+    (the GIL re-acquired), both ns after the deadline."""
+
+    def __init__(self, cap: int, loop_c: Any) -> None:
+        self.cap = cap
+        self._c = loop_c
+        self.buffers = {"sync_out": np.zeros(cap, np.int64), "python": np.zeros(cap, np.int64)}
+
+    def _put(self, name: str, v: int) -> None:
+        self.buffers[name][(self._c.ticks - 1) % self.cap] = v
+
+    def sync_out(self, timing: Any, done_ns: int) -> None:
+        self._put("sync_out", done_ns - timing.deadline_ns if done_ns else -1)
+
+    def python(self, timing: Any) -> None:
+        self._put("python", time.monotonic_ns() - timing.deadline_ns)
+
+    def samples(self, name: str) -> np.ndarray:
+        """In tick order, the last ``cap`` ticks (as RtLoop.samples('wake'))."""
+        n = int(self._c.ticks)
+        buf = self.buffers[name]
+        if n <= self.cap:
+            return buf[:n].copy()
+        i = n % self.cap
+        return np.concatenate([buf[i:], buf[:i]])
+
+
 def feedforward_of(ax: AxisSection) -> FeedForward | None:
     f = ax.feedforward
     if f.model == "physical":
@@ -75,7 +106,7 @@ class Daemon:
     """One axis; implements the control server's Controller interface."""
 
     def __init__(self, cfg: DaemonConfig, bus: Any, *, record: str | None = None,
-                 record_timing: int = 0) -> None:
+                 record_timing: int = 0, fast: bool | None = None) -> None:
         if len(cfg.axes) != 1:
             raise InputError(f"{cfg.source}: axes: servo-rt run drives one axis per process "
                              f"(found {len(cfg.axes)}); run one daemon per axis")
@@ -87,7 +118,7 @@ class Daemon:
         self.ff_default = bool(ax.feedforward.enabled and self.ff is not None)
         self.axis = Axis(ax.pid_params(self.period), self.ff, ff_enabled=self.ff_default,
                          ref_mode="motor" if ax.feedforward.reference == "motor" else "load")
-        self.link = DriveLink(bus, cfg, ax)
+        self.link = DriveLink(bus, cfg, ax, fast=fast)  # fast: the C fast path (fastpath.py)
         self.sm = StateMachine()
         self.inbox: deque[tuple[Any, ...]] = deque()
         ring_n = max(1, int(cfg.telemetry.ring_s / self.period))
@@ -117,6 +148,9 @@ class Daemon:
         self._pending_gen = -1
         self._stop_quick = False
         self._k = 0
+        self._fast_in: tuple[State, bool, int] = (State.IDLE, False, CW_SHUTDOWN)
+        self._fast_res: Any = None
+        self._extras: TickExtras | None = None     # per-tick timing beyond RtLoop's (bench)
         # --- control thread only
         self._lock = threading.Lock()              # serialises controller calls
         self._planner: OnlinePlanner | None = None
@@ -326,6 +360,7 @@ class Daemon:
         snap = self.sm.snapshot.as_dict()
         out = self.axis.out
         loop = self.loop.snapshot() if self.loop is not None else {}
+        loop["exchange"] = "c" if self.link.fast else "python"   # [loop] exchange, as running
         return {**snap,
                 "t": self.t_now,
                 "drive": {"state": str(self.link.drive_state()), "statusword":
@@ -341,6 +376,11 @@ class Daemon:
 
     def telemetry(self) -> TelemetryRing | None:
         return self.ring
+
+    @property
+    def tick_extras(self) -> TickExtras | None:
+        """Per-tick SYNC-out and Python-start samples (with ``record_timing``), else None."""
+        return self._extras
 
     # ================================================================ the loop (loop thread)
     def _fault(self, reason: FaultReason, detail: str) -> None:
@@ -428,9 +468,9 @@ class Daemon:
             self._fault(FaultReason.INTERNAL, f"stop: srt_queue_push returned {rc}")
 
     def cycle(self, k: int, t: float) -> None:
-        if self.link.fastio is not None:   # SocketCAN: the C fast path (_cycle_fast)
-            self._cycle_fast(k, t)
-            return
+        """One tick of the Python path: inbox, TPDOs, C tick, RPDO1 + SYNC, bookkeeping."""
+        if self._extras is not None:
+            self._extras.python(self._timing)
         self._k = k
         self.t_now = t
         self._drain_inbox(t)
@@ -484,37 +524,57 @@ class Daemon:
             cw = CW_SHUTDOWN
         self._cw = cw
         link.command(cw, tau)
+        if self._extras is not None:
+            self._extras.sync_out(self._timing, time.monotonic_ns())
         self.ring.push(k, t, out.ref.q, self.meas, out.error, tau, out.status)
         if self.recorder is not None:
             self.recorder.push(k, t, out, self.meas, tau, s.link_acc, s.link_q,
                                self.sm.state, s.fresh, self._timing.latency_ns)
 
-    # ---------------------------------------------------------------- C fast path (SocketCAN)
-    def _cycle_fast(self, k: int, t: float) -> None:
-        """:meth:`cycle` with read, C tick, RPDO1 and SYNC in ONE C call (servo_rt.daemon.
-        fastpath, csrc/canio.c): the same decisions, but the controlword of a state walk comes
-        from the previous tick's statusword, and the guards that zero the torque in the tick
-        they trip run in C (EMCY/heartbeat zero it from the next tick). The bookkeeping
-        follows once the frames are out."""
-        self._k = k
-        self.t_now = t
-        self._drain_inbox(t)
-        link = self.link
-        fio = link.fastio
+    # ---------------------------------------------------------------- C fast path
+    def _fast_step(self, loop: Any, prev_start_ns: int, timing: Any) -> int:
+        """The loop's wait on the fast path (LoopThread ``wait_step``): sleep to the deadline,
+        then read, C tick, RPDO1 and SYNC in ONE C call (servo_rt.daemon.fastpath,
+        csrc/canio.c) with the inputs :meth:`_prepare_fast` left; no Python runs between the
+        wake-up and the frames."""
+        fio = self.link.fastio
         assert fio is not None
+        _, run, cw_idle = self._fast_in
+        self._fast_res = fio.wait_cycle(loop, prev_start_ns, timing, self.axis, run,
+                                        self.drive_enabled, cw_idle)
+        return 0
+
+    def _prepare_fast(self, t_next: float) -> None:
+        """The inputs of the next fast tick: the inbox, then run or not and the controlword
+        of a state walk from this tick's statusword."""
+        self._drain_inbox(t_next)
+        link = self.link
         state0 = self.sm.state
-        sw_prev = link.sample.statusword
+        sw = link.sample.statusword
         run = state0 in (State.ENABLED, State.MOVING) or (state0 is State.STOPPING
                                                            and not self._stop_quick)
         if run:
-            cw_idle = link.controlword_towards(sw_prev, DriveState.OPERATION_ENABLED, self._cw)
+            cw_idle = link.controlword_towards(sw, DriveState.OPERATION_ENABLED, self._cw)
         elif state0 is State.STOPPING:
             cw_idle = CW_QUICK_STOP
         elif state0 is State.IDLE:
-            cw_idle = link.controlword_towards(sw_prev, DriveState.READY_TO_SWITCH_ON, self._cw)
+            cw_idle = link.controlword_towards(sw, DriveState.READY_TO_SWITCH_ON, self._cw)
         else:
             cw_idle = CW_SHUTDOWN
-        r = fio.cycle(self.axis, t, run, self.drive_enabled, cw_idle)   # frames are out
+        self._fast_in = (state0, run, cw_idle)
+
+    def _cycle_fast(self, k: int, t: float) -> None:
+        """:meth:`cycle` of the fast path, after :meth:`_fast_step` sent the frames: the same
+        decisions, but the inputs of a tick were prepared at the end of the previous one, and
+        the guards that zero the torque in the tick they trip run in C (EMCY/heartbeat zero it
+        from the next tick). Then the inputs of the next tick."""
+        if self._extras is not None:
+            self._extras.python(self._timing)
+        self._k = k
+        self.t_now = t
+        link = self.link
+        r = self._fast_res
+        state0, run, _ = self._fast_in
         s = link.sample
         self.meas = r.position
         self.missing = r.missing
@@ -552,6 +612,9 @@ class Daemon:
         if self.recorder is not None:
             self.recorder.push(k, t, out, self.meas, tau, s.link_acc, s.link_q,
                                self.sm.state, s.fresh, self._timing.latency_ns)
+        if self._extras is not None:
+            self._extras.sync_out(self._timing, r.done_ns)
+        self._prepare_fast(t + self.period)
 
     def _feedback_missing(self) -> None:
         """A tick without a fresh TPDO (``self.missing`` already counts it)."""
@@ -614,12 +677,19 @@ class Daemon:
         log.info("drive %d booted: %d counts/rev, gear %g, rated torque %g N*m",
                  self.ax_cfg.node_id, scaling.counts_per_rev, scaling.gear_ratio,
                  scaling.rated_torque)
-        self.loop = LoopThread(self.cycle, period_s=lp.period_s, overrun=lp.overrun,
+        fast = self.link.fastio is not None
+        if fast:
+            self._prepare_fast(0.0)
+        self.loop = LoopThread(self._cycle_fast if fast else self.cycle, period_s=lp.period_s,
+                               overrun=lp.overrun,
                                rt=RtSettings(lp.rt_priority, lp.cpu, lp.mlockall),
                                switch_interval_s=lp.switch_interval_s, disable_gc=lp.disable_gc,
                                overrun_fault_after=lp.overrun_fault_after,
-                               on_fault=self.on_loop_fault, record=self.record_timing)
+                               on_fault=self.on_loop_fault, record=self.record_timing,
+                               wait_step=self._fast_step if fast else None)
         self._timing = self.loop.rtloop.timing  # this tick's wake-up latency, for the recording
+        if self.record_timing:
+            self._extras = TickExtras(self.record_timing, self.loop.rtloop.cdata)
         self.loop.start()
         self.loop.started_loop.wait(5.0)
         for w in self.loop.warnings:
