@@ -447,6 +447,9 @@ class DaemonBenchReport:
         top = 4 * self.period_s * 1e6
         bins = np.arange(0, top + 2, 2.0)
         for r in self.latency:
+            if r.name.endswith(", idle") or (r.name.startswith("daemon") and
+                                             r.name.endswith(" wake")):
+                continue   # in the table; the plot keeps the baselines, start and SYNC out
             if r.samples_ns is not None and r.samples_ns.size:
                 us = np.clip(r.samples_ns / 1e3, 0, top)
                 a1.hist(us, bins=bins, histtype="step", log=True,
