@@ -26,6 +26,8 @@ from servo_rt.daemon import fastpath
 from servo_rt.daemon.fastpath import FastExchange, LoopLimits
 from servo_rt.errors import InputError
 
+from .peer import PeerEnds
+
 NODE = 1
 CPR = 65536
 SCALING = Scaling(counts_per_rev=CPR, gear_ratio=50.0, rated_torque=0.318)
@@ -48,7 +50,7 @@ def unrec(b: bytes) -> tuple[int, bytes]:
     return cid, data[:n]
 
 
-class Pair:
+class Pair(PeerEnds):
     """The C side's fd and the test's 'bus' end."""
 
     def __init__(self) -> None:
@@ -59,20 +61,7 @@ class Pair:
         self.peer.send(rec(can_id, data))
 
     def sent(self) -> list[tuple[int, bytes]]:
-        out = []
-        self.peer.setblocking(False)
-        try:
-            while True:
-                out.append(unrec(self.peer.recv(64)))
-        except BlockingIOError:
-            pass
-        finally:
-            self.peer.settimeout(5.0)
-        return out
-
-    def close(self) -> None:
-        self.c.close()
-        self.peer.close()
+        return self._read_all(unrec, 64)
 
 
 @pytest.fixture

@@ -9,8 +9,10 @@ our codec."""
 from __future__ import annotations
 
 import math
+import select
 import socket
 import struct
+import time
 from collections.abc import Iterator
 
 import can
@@ -24,13 +26,15 @@ from servo_rt.core.control import PidParams
 from servo_rt.daemon.fastpath import FastExchange, LoopLimits, UdpGroup
 from servo_rt.daemon.rt import RtLoop
 
+from .peer import PeerEnds
+
 NODE = 3
 SCALING = Scaling(counts_per_rev=65536, gear_ratio=80.0, rated_torque=0.318)
 PERIOD = 0.001
 SW_OE = 0x0237
 
 
-class UdpPair:
+class UdpPair(PeerEnds):
     """The C side's socket and the test's 'drive', both on 127.0.0.1 (unicast)."""
 
     def __init__(self) -> None:
@@ -46,20 +50,7 @@ class UdpPair:
         self.peer.sendto(pack_message(msg), self.c.getsockname())
 
     def sent(self) -> list[can.Message]:
-        out = []
-        self.peer.setblocking(False)
-        try:
-            while True:
-                out.append(unpack_message(self.peer.recv(4096), check=True))
-        except BlockingIOError:
-            pass
-        finally:
-            self.peer.settimeout(5.0)
-        return out
-
-    def close(self) -> None:
-        self.c.close()
-        self.peer.close()
+        return self._read_all(lambda b: unpack_message(b, check=True), 4096)
 
 
 @pytest.fixture
@@ -80,8 +71,6 @@ def axis() -> Axis:
 
 
 def wait_readable(sock: socket.socket) -> None:
-    import select
-
     assert select.select([sock], [], [], 5.0)[0], "nothing arrived within 5 s"
 
 
@@ -115,7 +104,7 @@ def test_tpdos_in_drive_the_tick_and_own_frames_are_dropped(udp: UdpPair) -> Non
     assert st.own == 2 and st.tpdos == 1
     assert [(m.arbitration_id, bytes(m.data)) for m in ex.other_frames()] == [(0x700 + NODE,
                                                                               b"\x05")]
-    out = [m for m in udp.sent()]
+    out = udp.sent()
     assert out and out[0].arbitration_id == 0x200 + NODE
     cw, _tq = struct.unpack("<Hh", bytes(out[0].data))
     assert cw == 0x000F                                       # ticking: enable operation
@@ -128,8 +117,6 @@ def test_non_classic_and_malformed_datagrams_are_dropped(udp: UdpPair) -> None:
     udp.put(0x123, b"\x01", is_remote_frame=False, is_error_frame=True)   # error frame
     msg = can.Message(arbitration_id=0x180 + NODE, is_extended_id=True, data=b"\0" * 6)
     udp.peer.sendto(pack_message(msg), udp.c.getsockname())               # 29-bit id
-    import time
-
     time.sleep(0.05)                                          # loopback: all queued by now
     r = ex.cycle(None, 0.0, False, False, 0x0006)
     assert not r.fresh and r.received == 0
