@@ -210,7 +210,7 @@ def _status_poller(sock: str, hz: float, stop: threading.Event, log: ClientLog) 
             log.statuses.append((t0, time.monotonic_ns()))
             state = str(st.get("state"))
             log.states[state] = log.states.get(state, 0) + 1
-            ax = next(iter(st.get("axes", {}).values()), {})
+            ax: dict[str, Any] = next(iter(st.get("axes", {}).values()), {})
             d = int(ax.get("queue_depth", 0))
             log.max_depth = max(log.max_depth, d)
             log.min_depth = min(log.min_depth, d)

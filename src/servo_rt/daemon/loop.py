@@ -214,8 +214,8 @@ class LoopThread(threading.Thread):
         timing = L.timing
         from servo_rt.daemon.rt import lib  # local names: faster in the loop
 
+        wait: WaitStep = self.wait_step if self.wait_step is not None else lib.srt_rtloop_wait
         fused = self.wait_step is not None
-        wait = self.wait_step if fused else lib.srt_rtloop_wait
         mono = time.monotonic_ns
         cycle = self.cycle
         period = self.period_s
