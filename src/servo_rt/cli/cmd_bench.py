@@ -69,7 +69,7 @@ def _daemon_argv(args: argparse.Namespace) -> list[str]:
     if args.baseline is not None:
         out += ["--baseline", repr(args.baseline)]
     out += ["--path", args.path]
-    for opt in ("config", "json", "plot"):
+    for opt in ("config", "json", "plot", "samples"):
         v = getattr(args, opt)
         if v is not None:
             out += [f"--{opt}", str(Path(v).resolve())]
@@ -111,11 +111,16 @@ def run_daemon(args: argparse.Namespace) -> int:
         if not args.quiet:
             print(f"bench daemon: {msg}", file=sys.stderr, flush=True)
 
+    if args.samples is not None and args.samples.suffix != ".npz":
+        raise InputError(f"--samples: {args.samples} must end in .npz")
     report = bd.run_session(args.period, args.duration, baseline_s=args.baseline,
                             idle_s=args.idle, priority=args.priority, cpu=args.cpu,
                             plant_priority=args.plant_priority, status_hz=args.status_hz,
                             config=args.config, cyclictest=not args.no_cyclictest,
                             paths=_paths(args.path), progress=progress)
+    if args.samples is not None:
+        report.write_samples(args.samples)
+        print(f"wrote {args.samples}", file=sys.stderr)
     return _emit(report, args, "daemon")
 
 
@@ -183,7 +188,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     dp.add_argument("--plant-priority", type=int, default=70,
                     help="SCHED_FIFO priority of the simulated drive process (0: none; "
                          "default 70)")
-    dp.add_argument("--cpu", type=int, default=-1, help="pin the loops to this CPU")
+    dp.add_argument("--cpu", type=int, default=-1,
+                    help="pin the loops (bare, cyclictest, the daemon's) to this CPU and keep "
+                         "the daemon's other threads, the simulated drive and the client off it")
     dp.add_argument("--status-hz", type=_positive(float, "--status-hz"), default=20.0,
                     help="status polls per s (default 20)")
     dp.add_argument("--path", default="fast,python",
@@ -195,6 +202,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     dp.add_argument("--no-cyclictest", action="store_true", help="skip cyclictest")
     dp.add_argument("--json", type=Path, help="write the JSON report here")
     dp.add_argument("--plot", type=Path, help="write a histogram PNG here (needs matplotlib)")
+    dp.add_argument("--samples", type=Path, help="write every row's per-tick samples (ns, in "
+                    "tick order) to this .npz")
     dp.add_argument("--in-netns", action="store_true", help=argparse.SUPPRESS)
     dp.add_argument("-q", "--quiet", action="store_true", help="no progress on stderr")
     dp.set_defaults(func=run_daemon)

@@ -55,7 +55,8 @@ from typing import Any
 
 import numpy as np
 
-from servo_rt.daemon.rt import CpuDmaLatency, LatencyStats, RtSettings, unlock_memory
+from servo_rt.daemon.rt import (CpuDmaLatency, LatencyStats, RtSettings, other_cpus,
+                                 unlock_memory)
 from servo_rt.errors import InputError
 
 SOCKET_NAME = "bench-daemon.sock"
@@ -270,7 +271,10 @@ def stream(sock: str, duration_s: float, *, status_hz: float = 20.0, dt: float =
             stop.set()
             if poller.is_alive():
                 poller.join(10.0)
-        tick1 = int(c.status()["loop"]["ticks"])
+        end = c.status()
+        tick1 = int(end["loop"]["ticks"])
+        if end.get("state") == "FAULT" and log.fault is None:
+            log.fault = str(end.get("fault"))   # the stream stopped on it before a poll saw it
         log.waypoints = i
         try:
             c.stop()
@@ -319,10 +323,27 @@ class Row:
     note: str = ""
     samples_ns: np.ndarray | None = None
     hist: dict[int, int] | None = None
+    typical_p99_us: float = math.nan   # median over 1 s windows of their p99 (see typical_p99)
 
     def as_dict(self) -> dict[str, Any]:
         return {"name": self.name, "sched": self.sched, "overruns": self.overruns,
-                "missed": self.missed, "note": self.note, "us": self.stats.as_dict()}
+                "missed": self.missed, "note": self.note, "us": self.stats.as_dict(),
+                "typical_second_p99_us": self.typical_p99_us}
+
+
+def typical_p99(samples_ns: np.ndarray | None, period_s: float, window_s: float = 1.0) -> float:
+    """Median over consecutive ``window_s`` windows (of ticks, in tick order) of each window's
+    p99, us: the p99 of a typical second. A shared VM's stalls come in bursts of a few
+    seconds that set the p99 of a whole run in whichever phase they hit; this one is robust
+    to them. NaN with fewer than 3 full windows."""
+    if samples_ns is None:
+        return math.nan
+    w = max(1, round(window_s / period_s))
+    n = len(samples_ns) // w
+    if n < 3:
+        return math.nan
+    x = np.asarray(samples_ns[: n * w], dtype=np.float64).reshape(n, w) / 1e3
+    return float(np.median(np.percentile(x, 99, axis=1)))
 
 
 def _stats(ns: np.ndarray) -> LatencyStats:
@@ -360,7 +381,8 @@ class DaemonBenchReport:
             s = r.stats
             out[r.name] = {"p50": _ratio(s.p50_us, b.p50_us), "p99": _ratio(s.p99_us, b.p99_us),
                            "p99.9": _ratio(s.p999_us, b.p999_us),
-                           "max": _ratio(s.max_us, b.max_us)}
+                           "max": _ratio(s.max_us, b.max_us),
+                           "p99 1s": _ratio(r.typical_p99_us, base.typical_p99_us)}
         return out
 
     def goal(self) -> tuple[float, bool]:
@@ -377,7 +399,7 @@ class DaemonBenchReport:
                 f"{self.duration_s:g} s streaming per path ({per}), baselines "
                 f"{self.baseline_s / 2:g} s before + {self.baseline_s / 2:g} s after; us")
         cols = (f"{'latency (deadline ->)':<42}{'sched':<15}{'n':>8}{'p50':>8}{'p99':>8}"
-                f"{'p99.9':>8}{'max':>9}{'overruns':>9}{'missed':>7}")
+                f"{'p99.9':>8}{'max':>9}{'overruns':>9}{'missed':>7}{'p99 1s':>8}")
         lines = [head, cols]
 
         def line(r: Row) -> str:
@@ -386,8 +408,9 @@ class DaemonBenchReport:
                 return f"{r.name:<42}{r.note}"
             ov = "" if r.overruns is None else str(r.overruns)
             mi = "" if r.missed is None else str(r.missed)
+            ty = "" if math.isnan(r.typical_p99_us) else f"{r.typical_p99_us:.0f}"
             return (f"{r.name:<42}{r.sched:<15}{s.n:>8}{s.p50_us:>8.0f}{s.p99_us:>8.0f}"
-                    f"{s.p999_us:>8.0f}{s.max_us:>9.0f}{ov:>9}{mi:>7}")
+                    f"{s.p999_us:>8.0f}{s.max_us:>9.0f}{ov:>9}{mi:>7}{ty:>8}")
 
         lines += [line(r) for r in self.latency]
         lines.append(f"{'cycle (start to start)':<42}")
@@ -396,11 +419,16 @@ class DaemonBenchReport:
         lines += [line(r) for r in self.extra]
         lines.append("ratio to the bare C loop of this run (wake latency):")
         for name, rr in self.ratios().items():
+            ty = "" if math.isnan(rr["p99 1s"]) else f"  p99 of a typical second {rr['p99 1s']:.2f}x"
             lines.append(f"  {name:<40}p50 {rr['p50']:.2f}x  p99 {rr['p99']:.2f}x  "
-                         f"p99.9 {rr['p99.9']:.2f}x  max {rr['max']:.2f}x")
+                         f"p99.9 {rr['p99.9']:.2f}x  max {rr['max']:.2f}x{ty}")
         g, ok = self.goal()
+        typ = self.ratios().get(self.goal_row, {}).get("p99 1s", math.nan)
         lines.append(f"goal: {self.goal_row}-latency p99 within 1.5x of the bare loop's: "
-                     f"{g:.2f}x -> {'met' if ok else 'NOT met'}")
+                     f"{g:.2f}x -> {'met' if ok else 'NOT met'}"
+                     + ("" if math.isnan(typ) else
+                        f" (p99 of a typical second: {typ:.2f}x; the whole run's p99 follows "
+                        f"the VM's stall bursts, column 'p99 1s')"))
         warn = list(self.warnings)
         for name, cl in self.client.items():
             d = self.daemon.get(name, {})
@@ -430,6 +458,13 @@ class DaemonBenchReport:
                          "met": self.goal()[1], "limit": 1.5},
                 "client": self.client, "daemon": self.daemon, "machine": self.machine,
                 "warnings": self.warnings}
+
+    def write_samples(self, path: str | Path) -> None:
+        """Every row's per-tick samples (ns, tick order) in one .npz, keyed by row name."""
+        arrays = {f"{part}/{r.name}": r.samples_ns for part, rows in
+                  (("latency", self.latency), ("cycle", self.cycle), ("per_tick", self.extra))
+                  for r in rows if r.samples_ns is not None}
+        np.savez_compressed(path, **arrays)
 
     def write_json(self, path: str | Path) -> None:
         from servo_rt.daemon.jitter import _json_default, _no_nan
@@ -487,10 +522,13 @@ def _ratio(a: float, b: float) -> float:
 
 # ================================================================== the session (in the netns)
 
-def _spawn(argv: Sequence[str], log_path: Path) -> subprocess.Popen[bytes]:
+def _spawn(argv: Sequence[str], log_path: Path,
+           cpus: set[int] | None = None) -> subprocess.Popen[bytes]:
+    """Start argv with its output in log_path (on ``cpus`` only, if given)."""
     f = open(log_path, "wb")  # noqa: SIM115 - closed with the process
+    pre = (lambda: os.sched_setaffinity(0, cpus)) if cpus else None
     try:
-        return subprocess.Popen(list(argv), stdout=f, stderr=subprocess.STDOUT)
+        return subprocess.Popen(list(argv), stdout=f, stderr=subprocess.STDOUT, preexec_fn=pre)
     finally:
         f.close()
 
@@ -549,10 +587,14 @@ def _daemon_phase(work: Path, config: str | None, period_s: float, duration_s: f
     if control_priority:
         daemon_cmd += ["--control-priority", str(control_priority)]
     plant = daemon = None
+    mask = os.sched_getaffinity(0)
     try:
         say(f"daemon: starting the simulated drive and the daemon ({cfg.bus.interface} "
             f"{cfg.bus.channel})")
-        plant = _spawn(plant_cmd, work / f"plant-{tag}.log")
+        # with --cpu the loop has that CPU to itself: the simulated drive (which a real
+        # installation does not have on its PC) and this client run on the others
+        off = other_cpus(cpu) if cpu >= 0 else None
+        plant = _spawn(plant_cmd, work / f"plant-{tag}.log", off)
         time.sleep(1.0)
         if plant.poll() is not None:
             raise RuntimeError(f"servo-rt plant exited ({plant.returncode}):\n"
@@ -564,6 +606,8 @@ def _daemon_phase(work: Path, config: str | None, period_s: float, duration_s: f
                 raise RuntimeError(f"the daemon did not come up ({daemon.poll()}):\n"
                                    f"{_tail(work / f'daemon-{tag}.log')}")
             time.sleep(0.05)
+        if off:
+            os.sched_setaffinity(0, off)   # this thread and the poller it starts
         with ControlClient(sock, timeout=5.0) as c:
             c.enable()
             idle0 = int(c.status()["loop"]["ticks"])
@@ -580,6 +624,7 @@ def _daemon_phase(work: Path, config: str | None, period_s: float, duration_s: f
     finally:
         _end(daemon)
         _end(plant)
+        os.sched_setaffinity(0, mask)
     z = np.load(samples)
     data = {k: z[k] for k in z.files}
     return data, log, idle0, t0, t1
@@ -677,7 +722,8 @@ def run_session(period_s: float = 0.0005, duration_s: float = 30.0, *,
     bare_wake = np.concatenate([p.samples_ns for p in bare_parts if p.samples_ns is not None])
     bare_cycle = np.concatenate([_bare_cycle(p) for p in bare_parts])
     rows = [Row("bare C", _stats(bare_wake), sched, sum(p.overruns for p in bare_parts),
-                sum(p.missed for p in bare_parts), samples_ns=bare_wake)]
+                sum(p.missed for p in bare_parts), samples_ns=bare_wake,
+                typical_p99_us=typical_p99(bare_wake, period_s))]
     if cyclictest:
         if ct:
             rows.append(Row("cyclictest", _hist_stats(ct, ct_over, ct_max),
@@ -723,11 +769,14 @@ def _daemon_rows(label: str, data: dict[str, Any], log: ClientLog, idle0: int, t
     dsched = f"SCHED_FIFO {priority}" if priority and not json.loads(str(data["warnings"])) \
         else "see warnings"
     win_over = _overruns_in(cyc, period_s)
-    rows = [Row(f"{label} wake", _stats(wake), dsched, samples_ns=wake),
+    rows = [Row(f"{label} wake", _stats(wake), dsched, samples_ns=wake,
+                typical_p99_us=typical_p99(wake, period_s)),
             Row(f"{label} start", _stats(start), dsched, win_over[0], win_over[1],
                 note="the tick's code begins: in C at the wake-up" if fast else
-                "the tick's code begins: GIL included", samples_ns=start),
-            Row(f"{label} SYNC out", _stats(sync), dsched, samples_ns=sync)]
+                "the tick's code begins: GIL included", samples_ns=start,
+                typical_p99_us=typical_p99(start, period_s)),
+            Row(f"{label} SYNC out", _stats(sync), dsched, samples_ns=sync,
+                typical_p99_us=typical_p99(sync, period_s))]
     idle_lo, idle_hi = idle0, t0
     if idle_hi - idle_lo > 100:
         istart = data["start"][idle_lo:idle_hi]

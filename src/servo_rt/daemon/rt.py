@@ -297,6 +297,25 @@ def set_thread_cpu(cpu: int) -> str | None:
     return msg
 
 
+def other_cpus(cpu: int) -> set[int]:
+    """The CPUs this process may use, without ``cpu`` (empty if that is the only one)."""
+    return set(os.sched_getaffinity(0)) - {cpu}
+
+
+def keep_off_cpu(cpu: int) -> str | None:
+    """Move the calling thread (and the threads it creates from now on) off ``cpu``, which
+    the loop thread gets to itself; warning text if that is not possible."""
+    rest = other_cpus(cpu)
+    if not rest:
+        return (f"CPU {cpu} is the only CPU of this process: the loop thread shares it with "
+                f"the daemon's other threads")
+    try:
+        os.sched_setaffinity(0, rest)
+    except OSError as exc:
+        return f"could not keep the daemon's other threads off CPU {cpu}: {exc}"
+    return None
+
+
 def thread_sched() -> tuple[str, int]:
     """(policy name, priority) of the calling thread."""
     pol = ffi.new("int32_t *")

@@ -39,7 +39,7 @@ from servo_rt.daemon.drive_link import CW_ENABLE, CW_QUICK_STOP, CW_SHUTDOWN, Dr
 from servo_rt.daemon.loop import LoopThread
 from servo_rt.daemon.protocol import Limits, Waypoint
 from servo_rt.daemon.recorder import Recorder
-from servo_rt.daemon.rt import CpuDmaLatency, RtSettings
+from servo_rt.daemon.rt import CpuDmaLatency, RtSettings, keep_off_cpu
 from servo_rt.daemon.sdnotify import LoopWatchdog, SdNotifier
 from servo_rt.daemon.state import CommandRefused, FaultReason, State, StateMachine
 from servo_rt.daemon.telemetry import TelemetryRing
@@ -680,6 +680,12 @@ class Daemon:
         fast = self.link.fastio is not None
         if fast:
             self._prepare_fast(0.0)
+        if lp.cpu >= 0:
+            # the loop thread gets lp.cpu to itself: this thread and those it starts from now
+            # on (the loop thread, which then pins itself; the control server) keep off it
+            w = keep_off_cpu(lp.cpu)
+            if w:
+                log.warning("real-time set-up: %s", w)
         self.loop = LoopThread(self._cycle_fast if fast else self.cycle, period_s=lp.period_s,
                                overrun=lp.overrun,
                                rt=RtSettings(lp.rt_priority, lp.cpu, lp.mlockall),
