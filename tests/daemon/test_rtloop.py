@@ -183,3 +183,36 @@ def test_fifo_on_a_thread_only_and_back():
         assert "SCHED_FIFO priority 10 refused" in str(seen["warn"])
         assert seen["sched"][0] == "SCHED_OTHER"
     assert seen["back"] is None and seen["after"] == ("SCHED_OTHER", 0)
+
+
+def test_keep_off_cpu_moves_the_calling_thread_and_its_children_off_that_cpu() -> None:
+    """[loop] cpu: the daemon's other threads keep off the loop's CPU (run in a thread of its
+    own so that the test process keeps its affinity)."""
+    import os
+    import threading
+
+    from servo_rt.daemon.rt import keep_off_cpu, other_cpus
+
+    cpus = sorted(os.sched_getaffinity(0))
+    target = cpus[-1]
+    seen: dict[str, object] = {}
+
+    def child() -> None:
+        seen["child"] = os.sched_getaffinity(0)
+
+    def body() -> None:
+        seen["warning"] = keep_off_cpu(target)
+        seen["self"] = os.sched_getaffinity(0)
+        t = threading.Thread(target=child)
+        t.start()
+        t.join()
+
+    th = threading.Thread(target=body)
+    th.start()
+    th.join()
+    if len(cpus) == 1:
+        assert "only CPU" in str(seen["warning"]) and seen["self"] == set(cpus)
+    else:
+        assert seen["warning"] is None
+        assert seen["self"] == seen["child"] == set(cpus) - {target} == other_cpus(target)
+    assert os.sched_getaffinity(0) == set(cpus)      # this thread untouched
