@@ -474,13 +474,17 @@ int srt_can_wait_cycle(srt_rtloop *L, int64_t prev_start_ns, srt_tick_timing *ti
 {
     if (!L || !timing || !io || !res || !(isfinite(period_s) && period_s > 0.0))
         return SRT_E_ARG;
+    const int64_t entry = now_ns();
     const int rc = srt_rtloop_wait(L, prev_start_ns, timing);
     if (rc != SRT_OK) {
         memset(res, 0, sizeof *res);
         res->sys_errno = rc == SRT_E_SYS ? errno : 0;
         res->sys_where = 5;
+        res->entry_ns = entry;
         return rc;
     }
-    return srt_can_cycle(io, ax, tick, (double)timing->index * period_s, run, engaged, cw_idle,
-                         res);
+    const int crc = srt_can_cycle(io, ax, tick, (double)timing->index * period_s, run, engaged,
+                                  cw_idle, res);
+    res->entry_ns = entry;
+    return crc;
 }

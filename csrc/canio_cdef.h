@@ -171,6 +171,8 @@ typedef struct srt_can_result {
     double t;                   /* control time of the tick (s) */
     int64_t start_ns;           /* CLOCK_MONOTONIC when the exchange began */
     int64_t done_ns;            /* ... and when the SYNC had gone out (0 if it did not) */
+    int64_t entry_ns;           /* srt_can_wait_cycle: CLOCK_MONOTONIC at its entry, before
+                                 * the sleep (0 from srt_can_cycle) */
 } srt_can_result;
 
 /* Zero *io and take the socket and node-ID (1..127). */

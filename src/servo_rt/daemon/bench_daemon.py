@@ -126,6 +126,7 @@ def serve(config: str | None, socket_path: str, samples_path: str, record_ticks:
     np.savez(samples_path, wake=L.samples("wake"), start=L.samples("start"),
              cycle=L.samples("cycle"), work=L.samples("work"),
              sync_out=ex.samples("sync_out"), python=ex.samples("python"),
+             handover=ex.samples("handover"),
              fast=np.int64(daemon.link.fast),
              start_ns=np.int64(L.cdata.start_ns), period_ns=np.int64(L.period_ns),
              snapshot=json.dumps(L.snapshot()), warnings=json.dumps(lt.warnings),
@@ -789,6 +790,10 @@ def _daemon_rows(label: str, data: dict[str, Any], log: ClientLog, idle0: int, t
     extra = [Row(f"{short}: Python begins", _stats(py), note="GIL re-acquired after the wait"
                  + (" + C exchange" if fast else "")),
              Row(f"{short}: work", _stats(wk))]
+    if fast and "handover" in data:
+        ho = data["handover"][lo:hi]    # tick i: before the wait that released it
+        extra.append(Row(f"{short}: GIL hand-over before the wait", _stats(ho),
+                         note="Python call -> C entry"))
     for key, what in (("append", "append in flight"), ("status", "status in flight"),
                       ("quiet", "no request")):
         m = act[key]

@@ -37,6 +37,7 @@ import logging
 import math
 import os
 import socket
+import time
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -118,6 +119,7 @@ class FastExchange:
             check("srt_canio_set_udp", lib.srt_canio_set_udp(
                 self.io, udp.family, ffi.new("uint8_t[]", addr), len(addr), udp.port))
         self.period_s = limits.period_s
+        self.called_ns = 0     # CLOCK_MONOTONIC just before the last srt_can_wait_cycle call
         for i, spec in enumerate(plan.tpdos):
             types, fields = [], []
             for obj in spec.objects:
@@ -169,6 +171,7 @@ class FastExchange:
         :meth:`cycle` at its control time, in ONE C call; ``timing`` receives the deadline's
         timing as ``srt_rtloop_wait`` gives it."""
         res = self.res
+        self.called_ns = time.monotonic_ns()   # res.entry_ns - this: the GIL hand-over
         if axis is None:
             rc = lib.srt_can_wait_cycle(loop, prev_start_ns, timing, self.io, ffi.NULL,
                                         ffi.NULL, self.period_s, 0, 0, cw_idle, res)

@@ -67,21 +67,24 @@ class MoveOptions:
 class TickExtras:
     """Per-tick timing samples beside RtLoop's (``record_timing``, servo-rt bench daemon), in
     RtLoop's ring order: when the SYNC had gone out, and when the tick's Python code began
-    (the GIL re-acquired), both ns after the deadline."""
+    (the GIL re-acquired), both ns after the deadline; on the C path also the GIL hand-over
+    before the tick's wait (ns from the Python call to the C function's entry: cffi's
+    release of the GIL, which waits for a thread that asked for it to take it)."""
 
     def __init__(self, cap: int, loop_c: Any) -> None:
         self.cap = cap
         self._c = loop_c
-        self.buffers = {"sync_out": np.zeros(cap, np.int64), "python": np.zeros(cap, np.int64)}
+        self.buffers = {name: np.zeros(cap, np.int64) for name in ("sync_out", "python",
+                                                                    "handover")}
 
-    def _put(self, name: str, v: int) -> None:
+    def put(self, name: str, v: int) -> None:
         self.buffers[name][(self._c.ticks - 1) % self.cap] = v
 
     def sync_out(self, timing: Any, done_ns: int) -> None:
-        self._put("sync_out", done_ns - timing.deadline_ns if done_ns else -1)
+        self.put("sync_out", done_ns - timing.deadline_ns if done_ns else -1)
 
     def python(self, timing: Any) -> None:
-        self._put("python", time.monotonic_ns() - timing.deadline_ns)
+        self.put("python", time.monotonic_ns() - timing.deadline_ns)
 
     def samples(self, name: str) -> np.ndarray:
         """In tick order, the last ``cap`` ticks (as RtLoop.samples('wake'))."""
@@ -614,6 +617,7 @@ class Daemon:
                                self.sm.state, s.fresh, self._timing.latency_ns)
         if self._extras is not None:
             self._extras.sync_out(self._timing, r.done_ns)
+            self._extras.put("handover", r.entry_ns - link.fastio.ex.called_ns)
         self._prepare_fast(t + self.period)
 
     def _feedback_missing(self) -> None:
