@@ -156,11 +156,8 @@ class FastExchange:
         """One tick (csrc/canio_cdef.h); the result struct (reused: read it before the next
         call). A socket error raises can.CanOperationError as python-can would."""
         res = self.res
-        if axis is None:
-            rc = lib.srt_can_cycle(self.io, ffi.NULL, ffi.NULL, t, 0, 0, cw_idle, res)
-        else:
-            rc = lib.srt_can_cycle(self.io, axis.cdata, axis.out, t, 1 if run else 0,
-                                   1 if engaged else 0, cw_idle, res)
+        cdata, out, run_i, engaged_i = self._axis_args(axis, run, engaged)
+        rc = lib.srt_can_cycle(self.io, cdata, out, t, run_i, engaged_i, cw_idle, res)
         if rc < 0:
             self._raise(rc, "srt_can_cycle")
         return res
@@ -172,16 +169,25 @@ class FastExchange:
         timing as ``srt_rtloop_wait`` gives it."""
         res = self.res
         self.called_ns = time.monotonic_ns()   # res.entry_ns - this: the GIL hand-over
-        if axis is None:
-            rc = lib.srt_can_wait_cycle(loop, prev_start_ns, timing, self.io, ffi.NULL,
-                                        ffi.NULL, self.period_s, 0, 0, cw_idle, res)
-        else:
-            rc = lib.srt_can_wait_cycle(loop, prev_start_ns, timing, self.io, axis.cdata,
-                                        axis.out, self.period_s, 1 if run else 0,
-                                        1 if engaged else 0, cw_idle, res)
+        cdata, out, run_i, engaged_i = self._axis_args(axis, run, engaged)
+        rc = lib.srt_can_wait_cycle(loop, prev_start_ns, timing, self.io, cdata, out,
+                                    self.period_s, run_i, engaged_i, cw_idle, res)
         if rc < 0:
             self._raise(rc, "srt_can_wait_cycle")
         return res
+
+    @property
+    def handover_ns(self) -> int:
+        """ns from the last :meth:`wait_cycle` call in Python to its C function's entry:
+        cffi's release of the GIL (which waits for a thread that asked for it to take it)."""
+        return int(self.res.entry_ns) - self.called_ns
+
+    @staticmethod
+    def _axis_args(axis: Axis | None, run: bool, engaged: bool) -> tuple[Any, Any, int, int]:
+        """(axis, tick output, run, engaged) as the C cycle takes them (no axis: not run)."""
+        if axis is None:
+            return ffi.NULL, ffi.NULL, 0, 0
+        return axis.cdata, axis.out, 1 if run else 0, 1 if engaged else 0
 
     def _raise(self, rc: int, what: str) -> None:
         res = self.res

@@ -159,8 +159,8 @@ class LoopThread(threading.Thread):
     """Runs ``cycle(k, t)`` every ``period_s`` on absolute deadlines until :meth:`stop`.
 
     ``wait_step`` replaces the C wait by one that also runs the time-critical part of the tick
-    (see :data:`WaitStep`). ``max_ticks`` ends the loop after that many ticks (benchmarks). ``record`` keeps per-tick
-    timing samples (see :class:`RtLoop`). ``overrun_fault_after`` consecutive overruns call
+    (see :data:`WaitStep`). ``max_ticks`` ends the loop after that many ticks (benchmarks).
+    ``record`` keeps per-tick timing samples (see :class:`RtLoop`). ``overrun_fault_after`` consecutive overruns call
     ``on_fault(-1, FaultReason.OVERRUN, ...)``. An exception in the cycle ends the loop: it is
     kept in :attr:`error` and reported through ``on_fault(-1, FaultReason.INTERNAL, ...)``
     (the drive then sees SYNC stop and takes its own fault reaction).

@@ -73,6 +73,16 @@ class LatencyStats:
         return asdict(self)
 
 
+def ring_in_order(buf: np.ndarray, n: int) -> np.ndarray:
+    """The last min(n, len(buf)) samples of a ring that sample k (0-based) went to at
+    k % len(buf), oldest first (a copy)."""
+    cap = len(buf)
+    if n <= cap:
+        return buf[:n].copy()
+    i = n % cap
+    return np.concatenate([buf[i:], buf[:i]])
+
+
 class RtLoop:
     """One ``srt_rtloop``: absolute deadlines every ``period_s`` on CLOCK_MONOTONIC.
 
@@ -158,11 +168,7 @@ class RtLoop:
         buf = self.buffers[name]
         if name != "wake" and self._c.running:
             n -= 1  # the newest tick's start/work/cycle are not known yet
-        if n <= self.record:
-            out = buf[:n].copy()
-        else:
-            i = n % self.record
-            out = np.concatenate([buf[i:], buf[:i]])
+        out = ring_in_order(buf, n)
         if name == "cycle" and n <= self.record:
             out = out[1:]
         return out

@@ -39,7 +39,7 @@ from servo_rt.daemon.drive_link import CW_ENABLE, CW_QUICK_STOP, CW_SHUTDOWN, Dr
 from servo_rt.daemon.loop import LoopThread
 from servo_rt.daemon.protocol import Limits, Waypoint
 from servo_rt.daemon.recorder import Recorder
-from servo_rt.daemon.rt import CpuDmaLatency, RtSettings, keep_off_cpu
+from servo_rt.daemon.rt import CpuDmaLatency, RtSettings, keep_off_cpu, ring_in_order
 from servo_rt.daemon.sdnotify import LoopWatchdog, SdNotifier
 from servo_rt.daemon.state import CommandRefused, FaultReason, State, StateMachine
 from servo_rt.daemon.telemetry import TelemetryRing
@@ -88,12 +88,7 @@ class TickExtras:
 
     def samples(self, name: str) -> np.ndarray:
         """In tick order, the last ``cap`` ticks (as RtLoop.samples('wake'))."""
-        n = int(self._c.ticks)
-        buf = self.buffers[name]
-        if n <= self.cap:
-            return buf[:n].copy()
-        i = n % self.cap
-        return np.concatenate([buf[i:], buf[:i]])
+        return ring_in_order(self.buffers[name], int(self._c.ticks))
 
 
 def feedforward_of(ax: AxisSection) -> FeedForward | None:
@@ -152,7 +147,6 @@ class Daemon:
         self._stop_quick = False
         self._k = 0
         self._fast_in: tuple[State, bool, int] = (State.IDLE, False, CW_SHUTDOWN)
-        self._fast_res: Any = None
         self._extras: TickExtras | None = None     # per-tick timing beyond RtLoop's (bench)
         # --- control thread only
         self._lock = threading.Lock()              # serialises controller calls
@@ -543,8 +537,7 @@ class Daemon:
         fio = self.link.fastio
         assert fio is not None
         _, run, cw_idle = self._fast_in
-        self._fast_res = fio.wait_cycle(loop, prev_start_ns, timing, self.axis, run,
-                                        self.drive_enabled, cw_idle)
+        fio.wait_cycle(loop, prev_start_ns, timing, self.axis, run, self.drive_enabled, cw_idle)
         return 0
 
     def _prepare_fast(self, t_next: float) -> None:
@@ -576,7 +569,8 @@ class Daemon:
         self._k = k
         self.t_now = t
         link = self.link
-        r = self._fast_res
+        assert link.fastio is not None
+        r = link.fastio.ex.res            # what _fast_step's C call did (reused struct)
         state0, run, _ = self._fast_in
         s = link.sample
         self.meas = r.position
@@ -617,7 +611,7 @@ class Daemon:
                                self.sm.state, s.fresh, self._timing.latency_ns)
         if self._extras is not None:
             self._extras.sync_out(self._timing, r.done_ns)
-            self._extras.put("handover", r.entry_ns - link.fastio.ex.called_ns)
+            self._extras.put("handover", link.fastio.ex.handover_ns)
         self._prepare_fast(t + self.period)
 
     def _feedback_missing(self) -> None:
