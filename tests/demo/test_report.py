@@ -6,7 +6,8 @@ import math
 
 import numpy as np
 
-from servo_rt.demo.report import ROWS, clean, table_lines
+from servo_rt.demo.report import ROWS, table_lines
+from servo_rt.jsonreport import clean
 
 
 def test_table_has_every_row_and_column() -> None:

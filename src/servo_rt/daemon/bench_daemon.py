@@ -55,9 +55,10 @@ from typing import Any
 
 import numpy as np
 
-from servo_rt.daemon.rt import (CpuDmaLatency, LatencyStats, RtSettings, other_cpus,
-                                 unlock_memory)
+from servo_rt.daemon.jitter import ratio
+from servo_rt.daemon.rt import CpuDmaLatency, LatencyStats, RtSettings, other_cpus, unlock_memory
 from servo_rt.errors import InputError
+from servo_rt.jsonreport import write_json
 
 SOCKET_NAME = "bench-daemon.sock"
 
@@ -380,10 +381,10 @@ class DaemonBenchReport:
             if r is base or r.stats.n == 0:
                 continue
             s = r.stats
-            out[r.name] = {"p50": _ratio(s.p50_us, b.p50_us), "p99": _ratio(s.p99_us, b.p99_us),
-                           "p99.9": _ratio(s.p999_us, b.p999_us),
-                           "max": _ratio(s.max_us, b.max_us),
-                           "p99 1s": _ratio(r.typical_p99_us, base.typical_p99_us)}
+            out[r.name] = {"p50": ratio(s.p50_us, b.p50_us), "p99": ratio(s.p99_us, b.p99_us),
+                           "p99.9": ratio(s.p999_us, b.p999_us),
+                           "max": ratio(s.max_us, b.max_us),
+                           "p99 1s": ratio(r.typical_p99_us, base.typical_p99_us)}
         return out
 
     def goal(self) -> tuple[float, bool]:
@@ -468,10 +469,7 @@ class DaemonBenchReport:
         np.savez_compressed(path, **arrays)
 
     def write_json(self, path: str | Path) -> None:
-        from servo_rt.daemon.jitter import _json_default, _no_nan
-
-        Path(path).write_text(json.dumps(_no_nan(self.as_dict()), indent=1, allow_nan=False,
-                                         default=_json_default) + "\n")
+        write_json(path, self.as_dict(), indent=1)
 
     def plot(self, path: str | Path) -> bool:
         from servo_rt.plotting import pyplot_or_none
@@ -515,23 +513,20 @@ class DaemonBenchReport:
         return True
 
 
-def _ratio(a: float, b: float) -> float:
-    if not (math.isfinite(a) and math.isfinite(b)) or b <= 0:
-        return math.nan
-    return a / b
-
-
 # ================================================================== the session (in the netns)
 
 def _spawn(argv: Sequence[str], log_path: Path,
            cpus: set[int] | None = None) -> subprocess.Popen[bytes]:
-    """Start argv with its output in log_path (on ``cpus`` only, if given)."""
+    """Start argv with its output in log_path (on ``cpus`` only, if given: set right after the
+    start, while the new process has its one thread; the threads it starts inherit it)."""
     f = open(log_path, "wb")  # noqa: SIM115 - closed with the process
-    pre = (lambda: os.sched_setaffinity(0, cpus)) if cpus else None
     try:
-        return subprocess.Popen(list(argv), stdout=f, stderr=subprocess.STDOUT, preexec_fn=pre)
+        p = subprocess.Popen(list(argv), stdout=f, stderr=subprocess.STDOUT)
     finally:
         f.close()
+    if cpus:
+        os.sched_setaffinity(p.pid, cpus)
+    return p
 
 
 def _end(p: subprocess.Popen[bytes] | None, sig: int = signal.SIGTERM,

@@ -47,6 +47,7 @@ from servo_rt.daemon.rt import (
     apply_thread_rt,
     thread_sched,
 )
+from servo_rt.jsonreport import write_json
 
 
 @dataclass
@@ -361,10 +362,10 @@ class BenchReport:
             if r.latency.n == 0:
                 continue
             out[r.name] = {
-                "p50": _ratio(r.latency.p50_us, base.p50_us),
-                "p99": _ratio(r.latency.p99_us, base.p99_us),
-                "p99.9": _ratio(r.latency.p999_us, base.p999_us),
-                "max": _ratio(r.latency.max_us, base.max_us),
+                "p50": ratio(r.latency.p50_us, base.p50_us),
+                "p99": ratio(r.latency.p99_us, base.p99_us),
+                "p99.9": ratio(r.latency.p999_us, base.p999_us),
+                "max": ratio(r.latency.max_us, base.max_us),
             }
         return out
 
@@ -404,8 +405,7 @@ class BenchReport:
                 "ratios_to_bare": self.ratios()}
 
     def write_json(self, path: str | Path) -> None:
-        Path(path).write_text(json.dumps(_no_nan(self.as_dict()), indent=1, allow_nan=False,
-                                         default=_json_default) + "\n")
+        write_json(path, self.as_dict(), indent=1)
 
     def plot(self, path: str | Path) -> bool:
         """Histogram PNG (log counts over latency); False if matplotlib is missing."""
@@ -434,26 +434,8 @@ class BenchReport:
         return True
 
 
-def _no_nan(o: Any) -> Any:
-    """NaN (a figure that was not measured) becomes null in the JSON report."""
-    if isinstance(o, float) and not math.isfinite(o):
-        return None
-    if isinstance(o, dict):
-        return {k: _no_nan(v) for k, v in o.items()}
-    if isinstance(o, list):
-        return [_no_nan(v) for v in o]
-    return o
-
-
-def _json_default(o: Any) -> Any:
-    if isinstance(o, (np.integer,)):
-        return int(o)
-    if isinstance(o, (np.floating,)):
-        return float(o)
-    raise TypeError(type(o).__name__)
-
-
-def _ratio(a: float, b: float) -> float:
+def ratio(a: float, b: float) -> float:
+    """a / b, NaN when either is not finite or b <= 0."""
     if not (math.isfinite(a) and math.isfinite(b)) or b <= 0:
         return float("nan")
     return a / b

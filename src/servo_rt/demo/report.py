@@ -56,22 +56,6 @@ def table_lines(results: Mapping[str, Mapping[str, Mapping[str, float]]],
     return out
 
 
-def clean(v: Any) -> Any:
-    """JSON-ready: numpy scalars to Python, non-finite floats to None."""
-    if isinstance(v, Mapping):
-        return {str(k): clean(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [clean(x) for x in v]
-    if isinstance(v, (np.floating, float)):
-        f = float(v)
-        return f if math.isfinite(f) else None
-    if isinstance(v, np.integer):
-        return int(v)
-    if isinstance(v, Path):
-        return str(v)
-    return v
-
-
 # ---- plots ------------------------------------------------------------------------------------
 
 def _shade(ax: Any) -> None:

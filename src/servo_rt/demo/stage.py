@@ -12,7 +12,6 @@ set-up (udp_multicast outside a private namespace).
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import tempfile
 import time
@@ -34,8 +33,9 @@ from servo_rt.demo.analysis import (
 )
 from servo_rt.demo.moves import MOVE_TIME, SESSION, WINDOW_END, MoveSpec
 from servo_rt.demo.offline import setup_from_files, simulate_session
-from servo_rt.demo.report import clean, plot_latency, plot_moves, plot_tip_acc, table_lines
+from servo_rt.demo.report import plot_latency, plot_moves, plot_tip_acc, table_lines
 from servo_rt.demo.session import DemoFailure, DemoSession, MoveRun, data_file
+from servo_rt.jsonreport import write_json
 
 LEAD_S = 0.02     # s: the offline session starts its first move this long after t = 0
 
@@ -203,8 +203,7 @@ def report(out: Path, bus: str, runs: Sequence[MoveRun], res: dict[str, Any],
         "files": files,
         "run_time_s": t_total,
     }
-    path = out / "demo.json"
-    path.write_text(json.dumps(clean(data), indent=2) + "\n")
+    path = write_json(out / "demo.json", data)
     print("  wrote: " + ", ".join(str(files[k]) for k in ("tip_acc_png", "moves_png",
                                                            "latency_png", "recording_png")
                                   if k in files) + f", {path}")

@@ -1,13 +1,12 @@
 """Shared helpers of the paper reproductions: metrics, FF torque steps, JSON output."""
 from __future__ import annotations
 
-import json
-import math
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from servo_rt import jsonreport
 from servo_rt.core import FeedForward
 from servo_rt.planner.segments import SegmentTable
 
@@ -44,20 +43,8 @@ def max_ff_step(table: SegmentTable, ff: FeedForward) -> float:
 
 
 def write_json(path: Path, data: dict[str, Any]) -> None:
-    def clean(v: Any) -> Any:
-        if isinstance(v, dict):
-            return {k: clean(x) for k, x in v.items()}
-        if isinstance(v, (list, tuple)):
-            return [clean(x) for x in v]
-        if isinstance(v, (np.floating, float)):
-            f = float(v)
-            return f if math.isfinite(f) else None
-        if isinstance(v, np.integer):
-            return int(v)
-        return v
-
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(clean(data), indent=2, sort_keys=False) + "\n")
+    """The figure's metrics as JSON (servo_rt.jsonreport)."""
+    jsonreport.write_json(path, data)
 
 
 def pyplot():
