@@ -1,7 +1,6 @@
 /* One axis: queue evaluation -> feed-forward -> PID, once per control cycle. */
 #include <math.h>
 #include <string.h>
-#include <time.h>
 
 #include "servo_rt.h"
 
@@ -40,27 +39,20 @@ int srt_axis_tick(srt_axis *ax, double t, double measured, srt_tick_out *out)
     return st;
 }
 
-static double now_ns(void)
-{
-    struct timespec ts;
-    clock_gettime(CLOCK_MONOTONIC, &ts);
-    return (double)ts.tv_sec * 1e9 + (double)ts.tv_nsec;
-}
-
 int srt_axis_bench(srt_axis *ax, double t0, double dt, uint64_t n, double *ns_per_tick)
 {
     if (!ax || !ns_per_tick || n == 0 || !(dt > 0.0)) return SRT_E_ARG;
     srt_tick_out out;
     double meas = ax->queue.hold.q;
     double sink = 0.0;
-    const double start = now_ns();
+    const double start = (double)srt_rt_now_ns();
     for (uint64_t i = 0; i < n; ++i) {
         int rc = srt_axis_tick(ax, t0 + (double)i * dt, meas, &out);
         if (rc < 0) return rc;
         meas = out.ref.q - 1e-6 * out.tau;   /* keep a data dependence */
         sink += out.tau;
     }
-    const double stop = now_ns();
+    const double stop = (double)srt_rt_now_ns();
     *ns_per_tick = (stop - start) / (double)n;
     return isfinite(sink) ? SRT_OK : SRT_E_STATE;
 }

@@ -30,13 +30,6 @@ typedef struct rx_frame {
     uint8_t data[8];
 } rx_frame;
 
-static int64_t now_ns(void)
-{
-    struct timespec ts;
-    clock_gettime(CLOCK_MONOTONIC, &ts);
-    return (int64_t)ts.tv_sec * NS_PER_S + ts.tv_nsec;
-}
-
 static uint32_t rd_u32(const uint8_t *p)
 {
     return (uint32_t)p[0] | (uint32_t)p[1] << 8 | (uint32_t)p[2] << 16 | (uint32_t)p[3] << 24;
@@ -263,7 +256,7 @@ static int drain(srt_canio *io, uint32_t *received)
             ++io->stats.dropped;
             continue;
         }
-        const int64_t stamp = now_ns();
+        const int64_t stamp = srt_rt_now_ns();
         if (fr.eff || fr.rtr || fr.err) {
             ++io->stats.other_frames;   /* error, remote or extended frames: not CANopen's */
             continue;
@@ -340,7 +333,7 @@ int srt_can_cycle(srt_canio *io, srt_axis *ax, srt_tick_out *tick, double t, int
     if (run && (!ax || !tick || !isfinite(t))) return SRT_E_ARG;
     if (cw_idle > 0xFFFF) return SRT_E_ARG;
     if (io->transport == SRT_CAN_TR_UDPMC && io->dest_len == 0) return SRT_E_STATE;
-    const int64_t t_entry = now_ns();
+    const int64_t t_entry = srt_rt_now_ns();
     res->t = t;
     res->start_ns = t_entry;
 
@@ -355,7 +348,7 @@ int srt_can_cycle(srt_canio *io, srt_axis *ax, srt_tick_out *tick, double t, int
     if (io->wait_ns > 0 && !(got & 1u)) {
         const int64_t deadline = t_entry + io->wait_ns;
         for (;;) {
-            const int64_t left = deadline - now_ns();
+            const int64_t left = deadline - srt_rt_now_ns();
             if (left <= 0) break;
             struct pollfd pfd = {.fd = io->fd, .events = POLLIN};
             const struct timespec ts = {.tv_sec = left / NS_PER_S, .tv_nsec = left % NS_PER_S};
@@ -464,7 +457,7 @@ int srt_can_cycle(srt_canio *io, srt_axis *ax, srt_tick_out *tick, double t, int
     if (io->sync_overflow >= 2) io->sync_index = (io->sync_index + 1) % io->sync_overflow;
     res->sync_counter = counter;
     res->sent = 2;
-    res->done_ns = now_ns();
+    res->done_ns = srt_rt_now_ns();
     return SRT_OK;
 }
 
@@ -474,7 +467,7 @@ int srt_can_wait_cycle(srt_rtloop *L, int64_t prev_start_ns, srt_tick_timing *ti
 {
     if (!L || !timing || !io || !res || !(isfinite(period_s) && period_s > 0.0))
         return SRT_E_ARG;
-    const int64_t entry = now_ns();
+    const int64_t entry = srt_rt_now_ns();
     const int rc = srt_rtloop_wait(L, prev_start_ns, timing);
     if (rc != SRT_OK) {
         memset(res, 0, sizeof *res);
