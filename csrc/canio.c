@@ -194,54 +194,57 @@ static void decode_tpdo(srt_canio *io, const srt_can_tpdo *p, const uint8_t *d)
     }
 }
 
+/* One recv() without waiting, EINTR retried: its byte count, or -1 with errno set (EAGAIN /
+ * EWOULDBLOCK: nothing pending). */
+static ssize_t recv_now(int fd, void *buf, size_t cap, int flags)
+{
+    for (;;) {
+        const ssize_t n = recv(fd, buf, cap, MSG_DONTWAIT | flags);
+        if (n >= 0 || errno != EINTR) return n;
+    }
+}
+
+static int nothing_pending(void)
+{
+    return errno == EAGAIN || errno == EWOULDBLOCK;
+}
+
 /* One frame from the socket: 1 got one, 0 nothing pending, 2 a record that is not a classic
  * frame (dropped), -1 a receive error (errno set). */
 static int rx_one(srt_canio *io, rx_frame *f)
 {
     if (io->transport == SRT_CAN_TR_UDPMC) {
         uint8_t buf[UDP_RX_BUF];
-        for (;;) {
-            const ssize_t n = recv(io->fd, buf, sizeof buf, MSG_DONTWAIT | MSG_TRUNC);
-            if (n < 0) {
-                if (errno == EAGAIN || errno == EWOULDBLOCK) return 0;
-                if (errno == EINTR) continue;
-                return -1;
-            }
-            if (n == 0 || n > (ssize_t)sizeof buf) return 2;   /* empty or truncated datagram */
-            srt_udpmc_frame m;
-            if (srt_udpmc_decode(buf, (uint32_t)n, &m) != SRT_OK || m.fd || m.len > 8) return 2;
-            f->id = m.can_id;
-            f->eff = m.extended != 0;
-            f->rtr = m.remote != 0;
-            f->err = m.error != 0;
-            f->len = m.len;
-            memset(f->data, 0, sizeof f->data);
-            memcpy(f->data, m.data, m.len);
-            return 1;
-        }
+        const ssize_t n = recv_now(io->fd, buf, sizeof buf, MSG_TRUNC);
+        if (n < 0) return nothing_pending() ? 0 : -1;
+        if (n == 0 || n > (ssize_t)sizeof buf) return 2;   /* empty or truncated datagram */
+        srt_udpmc_frame m;
+        if (srt_udpmc_decode(buf, (uint32_t)n, &m) != SRT_OK || m.fd || m.len > 8) return 2;
+        f->id = m.can_id;
+        f->eff = m.extended != 0;
+        f->rtr = m.remote != 0;
+        f->err = m.error != 0;
+        f->len = m.len;
+        memset(f->data, 0, sizeof f->data);
+        memcpy(f->data, m.data, m.len);
+        return 1;
     }
     union {
         struct can_frame cf;
         struct canfd_frame fd;
     } buf;
-    for (;;) {
-        const ssize_t n = recv(io->fd, &buf, sizeof buf, MSG_DONTWAIT);
-        if (n < 0) {
-            if (errno == EAGAIN || errno == EWOULDBLOCK) return 0;
-            if (errno == EINTR) continue;
-            return -1;
-        }
-        if (n == 0) return 0;   /* end of file on a stream/seqpacket stand-in: nothing more */
-        if (n != (ssize_t)CAN_MTU || buf.cf.len > 8) return 2;   /* FD frames, odd records */
-        const canid_t id = buf.cf.can_id;
-        f->eff = (id & CAN_EFF_FLAG) != 0;
-        f->rtr = (id & CAN_RTR_FLAG) != 0;
-        f->err = (id & CAN_ERR_FLAG) != 0;
-        f->id = f->eff ? (id & CAN_EFF_MASK) : (id & CAN_SFF_MASK);
-        f->len = buf.cf.len;
-        memcpy(f->data, buf.cf.data, 8);
-        return 1;
-    }
+    const ssize_t n = recv_now(io->fd, &buf, sizeof buf, 0);
+    if (n < 0) return nothing_pending() ? 0 : -1;
+    if (n == 0) return 0;   /* end of file on a stream/seqpacket stand-in: nothing more */
+    if (n != (ssize_t)CAN_MTU || buf.cf.len > 8) return 2;   /* FD frames, odd records */
+    const canid_t id = buf.cf.can_id;
+    f->eff = (id & CAN_EFF_FLAG) != 0;
+    f->rtr = (id & CAN_RTR_FLAG) != 0;
+    f->err = (id & CAN_ERR_FLAG) != 0;
+    f->id = f->eff ? (id & CAN_EFF_MASK) : (id & CAN_SFF_MASK);
+    f->len = buf.cf.len;
+    memcpy(f->data, buf.cf.data, 8);
+    return 1;
 }
 
 /* Read every pending frame. Returns 0, or -1 with errno set on a receive error. */
@@ -292,6 +295,22 @@ static int drain(srt_canio *io, uint32_t *received)
     }
 }
 
+/* Send one record or datagram whole without waiting (EINTR retried), to the UDPMC group or
+ * on the socket's own binding (sendto with no address is send). 0, or -1 with errno set. */
+static int send_whole(const srt_canio *io, const void *buf, size_t n)
+{
+    const int udp = io->transport == SRT_CAN_TR_UDPMC;
+    const struct sockaddr *to = udp ? (const struct sockaddr *)io->dest : NULL;
+    const socklen_t to_len = udp ? (socklen_t)io->dest_len : 0;
+    for (;;) {
+        const ssize_t w = sendto(io->fd, buf, n, MSG_DONTWAIT | MSG_NOSIGNAL, to, to_len);
+        if (w == (ssize_t)n) return 0;
+        if (w < 0 && errno == EINTR) continue;
+        if (w >= 0) errno = EMSGSIZE;
+        return -1;
+    }
+}
+
 static int send_frame(const srt_canio *io, uint32_t cob, uint32_t len, const uint8_t *data)
 {
     if (io->transport == SRT_CAN_TR_UDPMC) {
@@ -301,27 +320,14 @@ static int send_frame(const srt_canio *io, uint32_t cob, uint32_t len, const uin
             errno = EINVAL;
             return -1;
         }
-        for (;;) {
-            const ssize_t w = sendto(io->fd, buf, (size_t)n, MSG_DONTWAIT | MSG_NOSIGNAL,
-                                     (const struct sockaddr *)io->dest, io->dest_len);
-            if (w == n) return 0;
-            if (w < 0 && errno == EINTR) continue;
-            if (w >= 0) errno = EMSGSIZE;
-            return -1;
-        }
+        return send_whole(io, buf, (size_t)n);
     }
     struct can_frame cf;
     memset(&cf, 0, sizeof cf);
     cf.can_id = cob;
     cf.len = (uint8_t)len;
     if (len) memcpy(cf.data, data, len);
-    for (;;) {
-        const ssize_t n = send(io->fd, &cf, sizeof cf, MSG_DONTWAIT | MSG_NOSIGNAL);
-        if (n == (ssize_t)sizeof cf) return 0;
-        if (n < 0 && errno == EINTR) continue;
-        if (n >= 0) errno = EMSGSIZE;
-        return -1;
-    }
+    return send_whole(io, &cf, sizeof cf);
 }
 
 int srt_can_cycle(srt_canio *io, srt_axis *ax, srt_tick_out *tick, double t, int32_t run,
