@@ -21,7 +21,7 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -379,11 +379,12 @@ def offline_run(config: Path, table: Any, k_first: int, n: int, *, tau_quantum: 
                     t0=k_first * period, tau_quantum=tau_quantum)
 
 
-def run_guest_in_vm(guest: Path, tmp_path: Path, name: str,
-                    timeout: float) -> tuple[Any, Path, str]:
-    """Run a guest script (``guest --out DIR``) in one VM with vcan0 and candump; keep its
-    files in out/hil/<name>/ and the candump log in out/hil/candump-<name>.log (copied before
-    any assert, so they survive a failure). Returns (VMResult, the guest's out dir, output)."""
+def run_guest_in_vm(guest: Path, tmp_path: Path, name: str, timeout: float,
+                    args: Sequence[str] = ()) -> tuple[Any, Path, str]:
+    """Run a guest script (``guest --out DIR *args``) in one VM with vcan0 and candump, with
+    this checkout's servo_rt on its path; keep its files in out/hil/<name>/ and the candump
+    log in out/hil/candump-<name>.log (copied before any assert, so they survive a failure).
+    Returns (VMResult, the guest's out dir, output)."""
     from vm import run_in_vm  # hil/ (tests/e2e/conftest.py puts it on sys.path)
 
     import servo_rt
@@ -395,7 +396,7 @@ def run_guest_in_vm(guest: Path, tmp_path: Path, name: str,
         "PYTHONDONTWRITEBYTECODE": "1",
         "PYTHONUNBUFFERED": "1",
     }
-    r = run_in_vm([sys.executable, str(guest), "--out", str(out)], rwdir=tmp_path,
+    r = run_in_vm([sys.executable, str(guest), "--out", str(out), *args], rwdir=tmp_path,
                   timeout=timeout, env=env, cwd=tmp_path)
     output = f"exit {r.returncode} after {r.duration:.1f} s\n--- stdout\n{r.stdout}\n" \
              f"--- stderr\n{r.stderr}"
@@ -410,6 +411,50 @@ def run_guest_in_vm(guest: Path, tmp_path: Path, name: str,
             shutil.copyfile(p, keep / p.name)
     (keep / "guest-output.txt").write_text(output)
     return r, out, output
+
+
+#: One line of ``candump -L``-style output: (time) interface COB#DATA.
+CANDUMP_LINE = re.compile(r"^\((\d+\.\d+)\) (\S+) ([0-9A-F]{3})#([0-9A-F]*)$")
+
+
+def candump_frames(lines: list[str], channel: str | None = None) -> list[tuple[float, int,
+                                                                              bytes]]:
+    """(time s, COB-ID, data) of every candump line; each line must parse (and be on
+    ``channel`` if given)."""
+    out = []
+    for ln in lines:
+        m = CANDUMP_LINE.match(ln.strip())
+        assert m, f"unexpected candump line {ln!r}"
+        if channel is not None:
+            assert m.group(2) == channel, ln
+        out.append((float(m.group(1)), int(m.group(3), 16), bytes.fromhex(m.group(4))))
+    return out
+
+
+def check_vm_daemon_run(r: Any, out: Path, output: str) -> tuple[dict[str, Any], str,
+                                                                 list[dict[str, Any]], float]:
+    """The checks every daemon run of a VM guest (vm_guest, fastpath_guest.py) shares: its
+    result.json written without errors, the move completed (ENABLED, no fault, held for
+    VM_HOLD_S of control time), daemon and plant exited 0, the drive disabled at the end.
+    Returns (result, the daemon's output, the drive log's rows, the final position error in
+    rad motor side: the last enabled row's position minus the target)."""
+    from servo_rt.drive.process import read_step_log
+
+    res_file = out / "result.json"
+    assert res_file.exists(), output[-4000:]
+    res: dict[str, Any] = json.loads(res_file.read_text())
+    dpath = out / "run" / "daemon.out"
+    daemon_out = dpath.read_text() if dpath.exists() else ""
+    assert res["errors"] == [] and r.returncode == 0, (res["errors"], daemon_out[-3000:])
+    assert res["after_move"]["state"] == "ENABLED", res["after_move"]
+    st = res["status"]
+    assert st["state"] == "ENABLED" and st["fault"] is None, st
+    assert st["t"] >= res["move"]["t_end"] + VM_HOLD_S
+    assert res["daemon_rc"] == 0 and res["plant_rc"] == 0
+    rows = read_step_log(out / "run" / "drive.csv")
+    enabled = [i for i, x in enumerate(rows) if x["state"] == "OPERATION_ENABLED"]
+    assert enabled and rows[-1]["state"] != "OPERATION_ENABLED"      # disabled at the end
+    return res, daemon_out, rows, rows[enabled[-1]]["motor_q"] - VM_MOVE[0]
 
 
 # ------------------------------------------------------------------------------ VM guest

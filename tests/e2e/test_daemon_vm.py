@@ -13,18 +13,13 @@ log: one SYNC, one RPDO1 and one TPDO1 per tick, no EMCY. The candump log is kep
 """
 from __future__ import annotations
 
-import json
-import re
 from collections import Counter
 from pathlib import Path
-from typing import Any
 
 import pytest
 from vm import vm_available
 
-from servo_rt.drive.process import read_step_log
-
-from .daemon_helpers import RAD_PER_COUNT, VM_HOLD_S, VM_MOVE, run_guest_in_vm
+from .daemon_helpers import RAD_PER_COUNT, candump_frames, check_vm_daemon_run, run_guest_in_vm
 
 REPO = Path(__file__).resolve().parents[2]
 GUEST = Path(__file__).with_name("daemon_helpers.py")
@@ -37,7 +32,6 @@ VM_TIMEOUT = 600.0          # s: boot + run + teardown, a bound only
 POS_TOL_RAD = 0.05
 
 _ok, _why = vm_available()
-_LINE = re.compile(r"^\((\d+\.\d+)\) (\S+) ([0-9A-F]{3})#([0-9A-F]*)$")
 
 
 @pytest.mark.vm
@@ -46,35 +40,15 @@ _LINE = re.compile(r"^\((\d+\.\d+)\) (\S+) ([0-9A-F]{3})#([0-9A-F]*)$")
 def test_daemon_ctl_move_over_vcan0_in_one_vm(tmp_path: Path) -> None:
     r, out, output = run_guest_in_vm(GUEST, tmp_path, NAME, VM_TIMEOUT)
     log = KEEP / f"candump-{NAME}.log"
-    res_file = out / "result.json"
-    assert res_file.exists(), output[-4000:]
-    res: dict[str, Any] = json.loads(res_file.read_text())
-    daemon_out = (out / "run" / "daemon.out").read_text() if (out / "run" / "daemon.out").exists() \
-        else ""
-    assert res["errors"] == [] and r.returncode == 0, (res["errors"], daemon_out[-3000:])
-    assert res["after_move"]["state"] == "ENABLED", res["after_move"]
+    res, _, rows, err = check_vm_daemon_run(r, out, output)
     st = res["status"]
-    assert st["state"] == "ENABLED" and st["fault"] is None, st
-    assert st["t"] >= res["move"]["t_end"] + VM_HOLD_S
-    assert res["daemon_rc"] == 0 and res["plant_rc"] == 0
-
-    rows = read_step_log(out / "run" / "drive.csv")
-    enabled = [i for i, x in enumerate(rows) if x["state"] == "OPERATION_ENABLED"]
-    assert enabled and rows[-1]["state"] != "OPERATION_ENABLED"      # disabled at the end
-    q_t, _ = VM_MOVE
-    last = rows[enabled[-1]]
-    err = last["motor_q"] - q_t
     print(f"\nVM: {r.duration:.0f} s; final position {err:+.4g} rad ({err / RAD_PER_COUNT:+.0f} "
           f"counts) motor side; loop {st['loop'].get('ticks')} ticks, overruns "
           f"{st['loop'].get('overruns')}; counters {st['counters']}")
     assert abs(err) <= POS_TOL_RAD
 
     # candump: the cyclic exchange over vcan0
-    frames = []
-    for ln in r.candump_lines():
-        m = _LINE.match(ln.strip())
-        assert m, f"unexpected candump line {ln!r}"
-        frames.append((int(m.group(3), 16), bytes.fromhex(m.group(4))))
+    frames = [(cob, data) for _, cob, data in candump_frames(r.candump_lines())]
     assert log.exists()
     count = Counter(cob for cob, _ in frames)
     n = len(rows)                              # SYNCs the drive consumed (one step each)

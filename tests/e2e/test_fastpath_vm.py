@@ -15,18 +15,13 @@ SYNC, TPDO1 answering them, no EMCY. Kept in ``<repo>/out/hil/fastpath-vm/`` and
 from __future__ import annotations
 
 import itertools
-import json
-import re
 from collections import Counter
 from pathlib import Path
-from typing import Any
 
 import pytest
 from vm import vm_available
 
-from servo_rt.drive.process import read_step_log
-
-from .daemon_helpers import RAD_PER_COUNT, VM_HOLD_S, VM_MOVE, run_guest_in_vm
+from .daemon_helpers import RAD_PER_COUNT, candump_frames, check_vm_daemon_run, run_guest_in_vm
 
 REPO = Path(__file__).resolve().parents[2]
 GUEST = Path(__file__).with_name("fastpath_guest.py")
@@ -36,7 +31,6 @@ VM_TIMEOUT = 900.0          # s: boot + run + teardown, a bound only
 POS_TOL_RAD = 0.05          # as test_daemon_vm.py (same loop, same quantisation)
 
 _ok, _why = vm_available()
-_LINE = re.compile(r"^\((\d+\.\d+)\) (\S+) ([0-9A-F]{3})#([0-9A-F]*)$")
 
 
 @pytest.mark.vm
@@ -45,35 +39,16 @@ _LINE = re.compile(r"^\((\d+\.\d+)\) (\S+) ([0-9A-F]{3})#([0-9A-F]*)$")
 def test_daemon_move_with_the_c_fast_path_over_vcan0(tmp_path: Path) -> None:
     r, out, output = run_guest_in_vm(GUEST, tmp_path, NAME, VM_TIMEOUT)
     log = KEEP / f"candump-{NAME}.log"
-    res_file = out / "result.json"
-    assert res_file.exists(), output[-4000:]
-    res: dict[str, Any] = json.loads(res_file.read_text())
-    dpath = out / "run" / "daemon.out"
-    daemon_out = dpath.read_text() if dpath.exists() else ""
-    assert res["errors"] == [] and r.returncode == 0, (res["errors"], daemon_out[-3000:])
+    res, daemon_out, rows, err = check_vm_daemon_run(r, out, output)
     assert "CAN fast path on" in daemon_out, daemon_out[-3000:]
-    assert res["after_move"]["state"] == "ENABLED", res["after_move"]
     st = res["status"]
-    assert st["state"] == "ENABLED" and st["fault"] is None, st
-    assert st["t"] >= res["move"]["t_end"] + VM_HOLD_S
     assert st["bus"]["cycles"] >= st["loop"]["ticks"] - 2 > 0, (st["bus"], st["loop"])
-    assert res["daemon_rc"] == 0 and res["plant_rc"] == 0
-
-    rows = read_step_log(out / "run" / "drive.csv")
-    enabled = [i for i, x in enumerate(rows) if x["state"] == "OPERATION_ENABLED"]
-    assert enabled and rows[-1]["state"] != "OPERATION_ENABLED"      # disabled at the end
-    q_t, _ = VM_MOVE
-    err = rows[enabled[-1]]["motor_q"] - q_t
     print(f"\nVM: {r.duration:.0f} s; final position {err:+.4g} rad ({err / RAD_PER_COUNT:+.0f} "
           f"counts) motor side; loop {st['loop'].get('ticks')} ticks; bus {st['bus']}; "
           f"counters {st['counters']}")
     assert abs(err) <= POS_TOL_RAD
 
-    frames = []
-    for ln in r.candump_lines():
-        m = _LINE.match(ln.strip())
-        assert m, f"unexpected candump line {ln!r}"
-        frames.append((int(m.group(3), 16), bytes.fromhex(m.group(4))))
+    frames = [(cob, data) for _, cob, data in candump_frames(r.candump_lines())]
     assert log.exists()
     count = Counter(cob for cob, _ in frames)
     # candump is a recorder in the emulated VM and drops frames under load; the bus does not

@@ -20,19 +20,18 @@ from __future__ import annotations
 
 import json
 import math
-import re
-import shutil
-import sys
 from collections import Counter
 from pathlib import Path
 from typing import Any
 
 import pytest
-from vm import run_in_vm, vm_available
+from vm import vm_available
 
 import servo_rt
 from servo_rt.drive.process import read_step_log
 from servo_rt.drive.scenario import CstMove
+
+from .daemon_helpers import candump_frames, run_guest_in_vm
 
 REPO = Path(__file__).resolve().parents[2]
 GUEST = Path(__file__).with_name("vm_guest.py")
@@ -50,23 +49,9 @@ COUNTS_PER_REV = 16384
 
 _ok, _why = vm_available()
 
-_LINE = re.compile(r"^\((\d+\.\d+)\) (\S+) ([0-9A-F]{3})#([0-9A-F]*)$")
-
-
-def _frames(lines: list[str]) -> list[tuple[float, int, bytes]]:
-    out = []
-    for ln in lines:
-        m = _LINE.match(ln.strip())
-        assert m, f"unexpected candump line {ln!r}"
-        assert m.group(2) == "vcan0"
-        out.append((float(m.group(1)), int(m.group(3), 16), bytes.fromhex(m.group(4))))
-    return out
-
-
-def _guest_argv(out: Path) -> list[str]:
+def _guest_args() -> list[str]:
     m = MOVE
-    return [sys.executable, str(GUEST), "--out", str(out),
-            "--interface", "socketcan", "--channel", "vcan0",
+    return ["--interface", "socketcan", "--channel", "vcan0",
             "--torque-permille", str(m.torque_permille), "--half-cycles", str(m.half_cycles),
             "--settle-cycles", str(m.settle_cycles), "--period", str(m.period),
             "--heartbeat-ms", str(m.heartbeat_ms),
@@ -78,35 +63,13 @@ def _guest_argv(out: Path) -> list[str]:
             "--interop-timeout", "30"]
 
 
-def _keep(rwdir: Path, run: Path, guest_output: str) -> Path:
-    """Copy the candump log and the guest's files where they survive the test."""
-    keep = KEEP / NAME
-    shutil.rmtree(keep, ignore_errors=True)
-    keep.mkdir(parents=True, exist_ok=True)
-    log = KEEP / f"candump-{NAME}.log"
-    if (rwdir / "candump.log").exists():
-        shutil.copyfile(rwdir / "candump.log", log)
-    for p in run.glob("*"):
-        shutil.copyfile(p, keep / p.name)
-    (keep / "guest-output.txt").write_text(guest_output)
-    return log
-
-
 @pytest.mark.vm
 @pytest.mark.slow
 @pytest.mark.skipif(not _ok, reason=_why)
 def test_cst_move_and_canopen_interop_over_vcan0_in_one_vm(tmp_path: Path) -> None:
-    run = tmp_path / "run"
-    env = {
-        "PATH": f"{Path(sys.executable).parent}:/usr/sbin:/usr/bin:/sbin:/bin",
-        # the guest imports the very servo_rt this test imports (also from a fresh clone)
-        "PYTHONPATH": str(Path(servo_rt.__file__).resolve().parents[1]),
-        "PYTHONDONTWRITEBYTECODE": "1",
-        "PYTHONUNBUFFERED": "1",
-    }
-    r = run_in_vm(_guest_argv(run), rwdir=tmp_path, timeout=VM_TIMEOUT, env=env, cwd=tmp_path)
-    output = f"exit {r.returncode} after {r.duration:.1f} s\n--- stdout\n{r.stdout}\n--- stderr\n{r.stderr}"
-    log = _keep(tmp_path, run, output)
+    # the guest imports the very servo_rt this test imports (also from a fresh clone)
+    r, run, output = run_guest_in_vm(GUEST, tmp_path, NAME, VM_TIMEOUT, args=_guest_args())
+    log = KEEP / f"candump-{NAME}.log"
     res_file = run / "result.json"
     assert r.returncode == 0 and res_file.exists(), output[-4000:]
     res: dict[str, Any] = json.loads(res_file.read_text())
@@ -144,7 +107,7 @@ def test_cst_move_and_canopen_interop_over_vcan0_in_one_vm(tmp_path: Path) -> No
     assert s["position_counts"] == last["position_counts"]   # read back by SDO
 
     # ---- candump: what went over vcan0
-    frames = _frames(r.candump_lines())
+    frames = candump_frames(r.candump_lines(), channel="vcan0")
     assert log.exists()
     split = res["interop"]["wall_start"]
     ours = [fr for fr in frames if fr[0] < split]

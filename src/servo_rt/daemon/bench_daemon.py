@@ -779,8 +779,7 @@ def _daemon_rows(label: str, data: dict[str, Any], log: ClientLog, idle0: int, t
         rows.append(Row(f"{label} start, idle", _stats(istart), dsched,
                         note="enabled, holding, no requests", samples_ns=istart))
     cycles = [Row(label, _stats(cyc), dsched, samples_ns=cyc)]
-    data_act = dict(data)
-    act = _activity(data_act, log, lo, hi)
+    act = _activity(data, log, lo, hi)
     short = label.replace("daemon ", "")
     extra = [Row(f"{short}: Python begins", _stats(py), note="GIL re-acquired after the wait"
                  + (" + C exchange" if fast else "")),
