@@ -10,9 +10,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from servo_rt.daemon.bench_daemon import (
+    STALL_TIMEOUT_S,
     DaemonBenchReport,
     Row,
     _stats,
+    stall_tolerant,
     stream_waypoint,
     typical_p99,
 )
@@ -109,3 +111,22 @@ def test_regular_stream_waypoints_carry_the_exact_derivatives() -> None:
         assert wp["v"] == pytest.approx(v, rel=1e-6, abs=1e-6)
         assert wp["a"] == pytest.approx(a, rel=1e-4, abs=1e-4)
         assert wp["j"] == pytest.approx(j, rel=1e-2, abs=2e-2)
+
+
+def test_the_benchmark_rides_out_a_vm_stall_with_the_example_config() -> None:
+    from dataclasses import replace
+
+    from servo_rt.daemon.config import example_config_path, load_config
+    cfg = load_config(str(example_config_path()))
+    assert cfg.loop.overrun == "catch-up" and cfg.loop.overrun_fault_after > 0
+    b = stall_tolerant(cfg)
+    assert (b.loop.overrun, b.loop.overrun_fault_after) == ("skip", 0)
+    assert cfg.axes[0].sync_timeout_s < STALL_TIMEOUT_S          # 0: the drive's 20 periods
+    for ax in b.axes:
+        assert ax.sync_timeout_s == ax.heartbeat_timeout_s == STALL_TIMEOUT_S
+    assert b.loop.period_s == cfg.loop.period_s and b.bus == cfg.bus
+    # a configuration with longer timeouts keeps its own
+    long = replace(cfg, axes=tuple(replace(ax, sync_timeout_s=2.0, heartbeat_timeout_s=3.0)
+                                   for ax in cfg.axes))
+    assert [(a.sync_timeout_s, a.heartbeat_timeout_s) for a in stall_tolerant(long).axes] \
+        == [(2.0, 3.0)] * len(cfg.axes)

@@ -61,9 +61,23 @@ from servo_rt.errors import InputError
 from servo_rt.jsonreport import write_json
 
 SOCKET_NAME = "bench-daemon.sock"
+STALL_TIMEOUT_S = 0.25     # s: drive SYNC watchdog and heartbeat timeout while benchmarking
 
 
 # ================================================================== the daemon (child process)
+
+def stall_tolerant(cfg: Any) -> Any:
+    """The example configuration as the benchmark runs it. The example runs the per-SYNC
+    simulated drive in catch-up; a jitter measurement wants a real drive's policy (skip what
+    was missed) and no overrun FAULT ending the run on one stall of this shared VM. For the
+    same reason the drive's SYNC watchdog and the heartbeat consumer get STALL_TIMEOUT_S (a
+    25 ms stall of the VM trips the 10 ms default watchdog and ends the stream, EMCY 0x8700)."""
+    axes = tuple(replace(ax, sync_timeout_s=max(ax.sync_timeout_s, STALL_TIMEOUT_S),
+                         heartbeat_timeout_s=max(ax.heartbeat_timeout_s, STALL_TIMEOUT_S))
+                 for ax in cfg.axes)
+    return replace(cfg, loop=replace(cfg.loop, overrun="skip", overrun_fault_after=0),
+                   axes=axes)
+
 
 def serve(config: str | None, socket_path: str, samples_path: str, record_ticks: int,
           priority: int | None = None, cpu: int | None = None,
@@ -85,12 +99,9 @@ def serve(config: str | None, socket_path: str, samples_path: str, record_ticks:
     cfg = load_config(config or str(example_config_path()))
     if cfg.bus.interface == "udp_multicast" and not netns_is_private():
         raise InputError("bench daemon: udp_multicast only inside a private network namespace")
-    loop = cfg.loop
     if config is None or Path(config).resolve() == example_config_path().resolve():
-        # the example runs the per-SYNC simulated drive in catch-up; a jitter measurement wants
-        # a real drive's policy (skip what was missed) and no overrun FAULT ending the run on
-        # one stall of this shared VM
-        loop = replace(loop, overrun="skip", overrun_fault_after=0)
+        cfg = stall_tolerant(cfg)
+    loop = cfg.loop
     if priority is not None:
         loop = replace(loop, rt_priority=priority)
     if cpu is not None:
