@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -82,7 +83,7 @@ def run(args: argparse.Namespace) -> int:
               f"{np.max(np.abs(sig[after])):.4g} {unit}")
     print(f"  max |torque|         {np.max(np.abs(res.tau)):.4g} N*m")
     if args.out is not None:
-        cols = {"t": res.t, "ref_q": res.ref[:, 0], "ref_v": res.ref[:, 1],
+        cols: dict[str, Any] = {"t": res.t, "ref_q": res.ref[:, 0], "ref_v": res.ref[:, 1],
                 "ref_a": res.ref[:, 2], "meas": res.meas, "q_cmp": res.q_cmp, "tau": res.tau,
                 "tau_ff": res.tau_ff, "motor_q": res.motor_q, "link_q": res.link_q,
                 "link_acc": res.link_acc, "tip_acc": res.tip_acc}

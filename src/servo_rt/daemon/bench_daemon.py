@@ -474,7 +474,7 @@ class DaemonBenchReport:
 
     def write_samples(self, path: str | Path) -> None:
         """Every row's per-tick samples (ns, tick order) in one .npz, keyed by row name."""
-        arrays = {f"{part}/{r.name}": r.samples_ns for part, rows in
+        arrays: dict[str, Any] = {f"{part}/{r.name}": r.samples_ns for part, rows in
                   (("latency", self.latency), ("cycle", self.cycle), ("per_tick", self.extra))
                   for r in rows if r.samples_ns is not None}
         np.savez_compressed(path, **arrays)

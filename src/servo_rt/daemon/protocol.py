@@ -222,9 +222,9 @@ def parse_request(doc: Any, limits_of: Mapping[str, Limits] | None = None,
                                             f"{MAX_WAYPOINTS}; stream them with append", req_id)
         lim = Limits()
         if limits_of is not None:
-            key = axis if axis is not None else next(iter(limits_of), None)
-            if key is not None:
-                lim = limits_of[key]
+            lim_axis = axis if axis is not None else next(iter(limits_of), None)
+            if lim_axis is not None:
+                lim = limits_of[lim_axis]
         try:
             waypoints = tuple(parse_waypoint(w, f"waypoints[{i}]", lim) for i, w in enumerate(raw))
         except ProtocolError as exc:

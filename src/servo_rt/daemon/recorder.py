@@ -27,6 +27,7 @@ DTYPE = np.dtype([
     ("latency_us", "<f4"),                            # wake-up latency of the tick (us)
 ])
 
+NAMES: tuple[str, ...] = DTYPE.names or ()
 UNITS = {"t": "s", "q_ref": "rad", "v_ref": "rad/s", "a_ref": "rad/s^2", "j_ref": "rad/s^3",
          "s_ref": "rad/s^4", "q_cmp": "rad", "q": "rad", "error": "rad", "tau": "N*m",
          "tau_ff": "N*m", "tau_p": "N*m", "tau_i": "N*m", "tau_d": "N*m", "link_acc": "m/s^2",
@@ -63,12 +64,12 @@ class Recorder:
         data = self.data()
         self.path.parent.mkdir(parents=True, exist_ok=True)
         if self.path.suffix == ".npz":
-            np.savez(self.path, **{name: data[name] for name in DTYPE.names},
-                     units=np.array([f"{k}={v}" for k, v in UNITS.items()]),
+            arrays: dict[str, Any] = {name: data[name] for name in NAMES}
+            np.savez(self.path, **arrays, units=np.array([f"{k}={v}" for k, v in UNITS.items()]),
                      states=np.array([s.value for s in State]))
         else:
-            header = ",".join(DTYPE.names)
-            cols = np.column_stack([data[n].astype(float) for n in DTYPE.names])
+            header = ",".join(NAMES)
+            cols = np.column_stack([data[n].astype(float) for n in NAMES])
             np.savetxt(self.path, cols, delimiter=",", header=header, comments="", fmt="%.10g")
         return self.path
 
@@ -80,4 +81,4 @@ def load(path: str | Path) -> dict[str, np.ndarray]:
         with np.load(path) as z:
             return {k: z[k] for k in z.files if k not in ("units", "states")}
     data = np.genfromtxt(path, delimiter=",", names=True)
-    return {n: data[n] for n in data.dtype.names}
+    return {n: data[n] for n in data.dtype.names or ()}

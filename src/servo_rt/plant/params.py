@@ -209,6 +209,6 @@ class HdArmParams(_Params):
         return math.copysign(phi, torque)
 
 
-PARAM_CLASSES: dict[str, type[_Params]] = {
+PARAM_CLASSES: dict[str, type[TwoMassParams | SpongParams | HdArmParams]] = {
     "two_mass": TwoMassParams, "spong": SpongParams, "hd_arm": HdArmParams,
 }
