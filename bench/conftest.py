@@ -12,7 +12,7 @@ import pytest
 
 
 @pytest.fixture
-def report():  # noqa: ANN201
+def report():
     """Print a table and append it to bench/results/<name>.json (if BENCH_RESULTS is set)."""
     def _report(name: str, rows: list[tuple[str, float, str]], notes: str = "") -> None:
         width = max(len(r[0]) for r in rows)

@@ -1,6 +1,7 @@
 """Planner throughput: segments per second, beside scipy building the same septics."""
 from __future__ import annotations
 
+import itertools
 import time
 
 import numpy as np
@@ -41,13 +42,13 @@ def bpoly_per_second(wps: list[Waypoint]) -> float:
     best = 0.0
     for _ in range(3):
         t0 = time.perf_counter()
-        for a, b in zip(wps[:-1], wps[1:], strict=True):
+        for a, b in itertools.pairwise(wps):
             BPoly.from_derivatives([0.0, a.T], [[a.q, a.v, a.a, a.j], [b.q, b.v, b.a, b.j]])
         best = max(best, (len(wps) - 1) / (time.perf_counter() - t0))
     return best
 
 
-def test_planner_throughput(benchmark, report) -> None:  # noqa: ANN001
+def test_planner_throughput(benchmark, report) -> None:
     regular = stream(0)
     case1, n1 = segments_per_second(regular)
     scipy_rate = bpoly_per_second(regular)

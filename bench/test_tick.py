@@ -108,7 +108,7 @@ def make_axis(table: SegmentTable) -> Axis:
     return ax
 
 
-def test_tick_c_vs_cffi_vs_python(benchmark, report) -> None:  # noqa: ANN001
+def test_tick_c_vs_cffi_vs_python(benchmark, report) -> None:
     n_c = 2_000_000
     table = long_table(n_c * DT)
     assert len(table) <= 1024

@@ -22,7 +22,7 @@ def run(args: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, str, 
     return rc, out, err
 
 
-def test_plan_writes_the_sampled_trajectory(tmp_path: Path, capsys) -> None:  # noqa: ANN001
+def test_plan_writes_the_sampled_trajectory(tmp_path: Path, capsys) -> None:
     out = tmp_path / "s.csv"
     rc, _, err = run(["plan", str(NINE), "--out", str(out), "--dt", "0.001"], capsys)
     assert rc == 0 and "4001 samples" in err
@@ -33,7 +33,7 @@ def test_plan_writes_the_sampled_trajectory(tmp_path: Path, capsys) -> None:  # 
     assert np.allclose(rows[:, 1:], ref, rtol=1e-12, atol=1e-12)
 
 
-def test_plan_includes_an_off_grid_end_and_later_segment_at_knots(tmp_path: Path, capsys) -> None:  # noqa: ANN001
+def test_plan_includes_an_off_grid_end_and_later_segment_at_knots(tmp_path: Path, capsys) -> None:
     wp = tmp_path / "w.csv"
     wp.write_text("q,v,a,j,T\n0,0,0,0,0.3\n1,1,0,0,0.25\n2,0,0,0,\n")
     out = tmp_path / "o.csv"
@@ -45,7 +45,7 @@ def test_plan_includes_an_off_grid_end_and_later_segment_at_knots(tmp_path: Path
     assert knot[1:] == pytest.approx(later.evaluate(np.array([later.t0[1]]))[0], rel=1e-9, abs=1e-9)
 
 
-def test_plan_pvt_and_feedforward_column(tmp_path: Path, capsys) -> None:  # noqa: ANN001
+def test_plan_pvt_and_feedforward_column(tmp_path: Path, capsys) -> None:
     out = tmp_path / "p.csv"
     ff = "J1=0.01,J2=0.02,b1=0.001,b2=0.003,k=30"
     rc, _, _ = run(["plan", str(NINE), "--method", "pvt", "--ff", ff, "--out", str(out)], capsys)
@@ -58,7 +58,7 @@ def test_plan_pvt_and_feedforward_column(tmp_path: Path, capsys) -> None:  # noq
     assert np.allclose(rows[:, -1], model.torque(rows[:, 1:6]), rtol=1e-12, atol=1e-15)
 
 
-def test_multi_joint_file(tmp_path: Path, capsys) -> None:  # noqa: ANN001
+def test_multi_joint_file(tmp_path: Path, capsys) -> None:
     wp = tmp_path / "m.csv"
     wp.write_text("T,base.q,base.v,base.a,base.j,elbow.q,elbow.v,elbow.a,elbow.j\n"
                   "0.5,0,0,0,0,1,0,0,0\n0.5,0.5,,,,1.5,0.2,0,0\n,1,0,0,0,0,0,0,0\n")
@@ -84,7 +84,7 @@ BAD = [
 
 
 @pytest.mark.parametrize(("text", "message"), BAD)
-def test_bad_input_exit_2_one_line_nothing_written(tmp_path: Path, capsys, text: str,  # noqa: ANN001
+def test_bad_input_exit_2_one_line_nothing_written(tmp_path: Path, capsys, text: str,
                                                    message: str) -> None:
     wp = tmp_path / "bad.csv"
     wp.write_text(text)
@@ -102,7 +102,7 @@ def test_bad_input_exit_2_one_line_nothing_written(tmp_path: Path, capsys, text:
     ("J1=1,J2=abc,b1=0,b2=0,k=3", "parameter J2: not a number"),
     ("J1=1,J2=1,b1=0,b2=0,k=3,m=2", "unknown parameter 'm'"),
 ])
-def test_bad_ff_parameters(tmp_path: Path, capsys, ff: str, message: str) -> None:  # noqa: ANN001
+def test_bad_ff_parameters(tmp_path: Path, capsys, ff: str, message: str) -> None:
     out = tmp_path / "out.csv"
     rc, _, err = run(["plan", str(NINE), "--ff", ff, "--out", str(out)], capsys)
     assert rc == 2 and message in err and not out.exists()
@@ -120,5 +120,5 @@ def test_console_script_and_plot(tmp_path: Path) -> None:
                    capture_output=True)
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
     bad = subprocess.run([str(exe), "plan", str(tmp_path / "missing.csv")], capture_output=True,
-                         text=True)
+                         text=True, check=False)
     assert bad.returncode == 2 and "cannot read" in bad.stderr

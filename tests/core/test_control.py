@@ -18,14 +18,14 @@ pos = st.floats(min_value=1e-3, max_value=1.0)
 damp = st.floats(min_value=0.0, max_value=0.5)
 
 
-def drive_open_loop(J1, J2, b1, b2, k, tau_of_t, table):  # noqa: ANN001, ANN201
+def drive_open_loop(J1, J2, b1, b2, k, tau_of_t, table):
     """Integrate eq. (13) with tau(t) from a consistent initial state (scipy, tight tolerances)."""
     r0 = table.evaluate(np.array([table.t_start]))[0]
     th2, w2 = r0[0], r0[1]
     th1 = th2 + (J2 * r0[2] + b2 * r0[1]) / k
     w1 = w2 + (J2 * r0[3] + b2 * r0[2]) / k
 
-    def f(t, y):  # noqa: ANN001, ANN202
+    def f(t, y):
         x1, v1, x2, v2 = y
         tau = tau_of_t(t)
         return [v1, (tau - b1 * v1 - k * (x1 - x2)) / J1, v2, (-b2 * v2 + k * (x1 - x2)) / J2]
@@ -36,7 +36,7 @@ def drive_open_loop(J1, J2, b1, b2, k, tau_of_t, table):  # noqa: ANN001, ANN201
     return t_eval, sol.y[2]
 
 
-def c_feedforward(ff: FeedForward, table, q0: float):  # noqa: ANN001, ANN202
+def c_feedforward(ff: FeedForward, table, q0: float):
     """tau_ff(t) computed by the C tick (PID gains zero, so tau == tau_ff)."""
     def tau(t: float) -> float:
         ax = Axis(PidParams(kp=0.0), ff, q0=q0)
@@ -47,7 +47,7 @@ def c_feedforward(ff: FeedForward, table, q0: float):  # noqa: ANN001, ANN202
 
 @settings(max_examples=8)
 @given(pos, pos, damp, damp, st.floats(5.0, 500.0))
-def test_feedforward_makes_the_load_follow_the_trajectory(J1, J2, b1, b2, k) -> None:  # noqa: ANN001
+def test_feedforward_makes_the_load_follow_the_trajectory(J1, J2, b1, b2, k) -> None:
     table = plan_septic(read_waypoints("examples/paper-nine-points.csv")[""][:5])
     ff = FeedForward.from_physical(J1, J2, b1, b2, k)
     t, theta2 = drive_open_loop(J1, J2, b1, b2, k, lambda t: float(ff.torque(
@@ -82,7 +82,7 @@ def test_the_papers_printed_a3_does_not_make_the_load_follow() -> None:
         t, th2 = drive_open_loop(J1, J2, b1, b2, k, lambda t, ff=ff: float(ff.torque(
             table.evaluate(np.array([t]))[0])), table)
         errs.append(np.abs(th2 - table.evaluate(t)[:, 0]).max())
-    assert errs[0] < 1e-7 < 1e-4 < errs[1]
+    assert errs[0] < 1e-7 and errs[1] > 1e-4
 
 
 def test_feedforward_rejects_bad_parameters() -> None:

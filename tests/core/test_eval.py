@@ -16,7 +16,7 @@ coef = st.floats(min_value=-1e3, max_value=1e3, allow_nan=False)
 
 
 @st.composite
-def random_tables(draw):  # noqa: ANN001, ANN201
+def random_tables(draw):
     n = draw(st.integers(1, 6))
     data = np.zeros(n, SEGMENT_DTYPE)
     t = draw(st.floats(-10, 10))

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import gc
+import itertools
 import sys
 import time
 
@@ -113,7 +114,7 @@ def test_loop_thread_ticks_on_deadline_indices_and_restores_globals():
     assert not lt.is_alive() and lt.error is None
     assert len(seen) == 50 and lt.ticks == 50
     ks = [k for k, _ in seen]
-    assert all(b > a for a, b in zip(ks, ks[1:]))            # strictly increasing
+    assert all(b > a for a, b in itertools.pairwise(ks))            # strictly increasing
     assert ks[-1] == 49 + lt.rtloop.missed                   # skipped ones are the gaps
     assert all(t == k * 0.0005 for k, t in seen)              # control time on the deadline grid
     assert gc.isenabled() == gc_before and sys.getswitchinterval() == sw_before

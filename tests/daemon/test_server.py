@@ -71,9 +71,9 @@ def test_stale_socket_is_replaced_live_one_refused(sockdir):
     stale = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
     stale.bind(str(path))
     stale.close()                      # the file stays, nobody listens
-    with ControlServer(FakeController(), path):
-        with pytest.raises(InputError, match="another daemon is listening"):
-            ControlServer(FakeController(), path).start()
+    with ControlServer(FakeController(), path), \
+            pytest.raises(InputError, match="another daemon is listening"):
+        ControlServer(FakeController(), path).start()
     (sockdir / "f").write_text("x")
     with pytest.raises(InputError, match="exists and is not a socket"):
         ControlServer(FakeController(), sockdir / "f").start()
@@ -152,7 +152,7 @@ def test_oversized_line_then_more_requests_on_the_same_connection(served):
 
 
 def test_oversized_line_in_many_small_pieces(served):
-    fake, srv = served
+    _fake, srv = served
     s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
     s.settimeout(5)
     s.connect(srv.path)

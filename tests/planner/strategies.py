@@ -10,18 +10,18 @@ durations = st.floats(min_value=0.05, max_value=2.0, allow_nan=False)
 
 
 @st.composite
-def regular(draw, T=True):  # noqa: ANN001, ANN201
+def regular(draw, T=True):
     return Waypoint(draw(finite), draw(finite), draw(finite), draw(finite),
                     draw(durations) if T else None)
 
 
 @st.composite
-def singular(draw, T=True):  # noqa: ANN001, ANN201
+def singular(draw, T=True):
     return Waypoint(draw(finite), None, None, None, draw(durations) if T else None)
 
 
 @st.composite
-def streams(draw, min_size=2, max_size=10, p_singular=0.5):  # noqa: ANN001, ANN201
+def streams(draw, min_size=2, max_size=10, p_singular=0.5):
     n = draw(st.integers(min_size, max_size))
     wps = [draw(regular())]
     for i in range(1, n):

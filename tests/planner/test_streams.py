@@ -1,6 +1,7 @@
 """Whole waypoint streams: continuity, online == batch, the paper's nine points, errors."""
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -16,7 +17,7 @@ from .strategies import streams
 NINE = "examples/paper-nine-points.csv"
 
 
-def knot_jumps(table) -> np.ndarray:  # noqa: ANN001
+def knot_jumps(table) -> np.ndarray:
     """|left - right| of q, v, a, j at each interior knot, relative to the stream's scale."""
     ends = np.array([_end(table, i) for i in range(len(table) - 1)])
     starts = table.evaluate(table.t0[1:])[:, :4]
@@ -25,7 +26,7 @@ def knot_jumps(table) -> np.ndarray:  # noqa: ANN001
     return np.abs(ends - starts) / scale
 
 
-def _end(table, i: int) -> np.ndarray:  # noqa: ANN001
+def _end(table, i: int) -> np.ndarray:
     from servo_rt.planner.segments import SegmentTable
 
     return SegmentTable(table.data[i:i + 1]).end_state()[:4]
@@ -108,6 +109,6 @@ def test_push_with_time_to_reach_equals_batch(wps: list[Waypoint]) -> None:
 
     batch = plan_septic(wps)
     p = OnlinePlanner(replace(wps[0], T=None))
-    parts = [p.push(replace(w, T=None), after=prev.T).data for prev, w in zip(wps, wps[1:])]
+    parts = [p.push(replace(w, T=None), after=prev.T).data for prev, w in itertools.pairwise(wps)]
     parts.append(p.finish().data)
     assert np.array_equal(np.concatenate(parts), batch.data)

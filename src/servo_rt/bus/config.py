@@ -60,10 +60,8 @@ class BusConfig:
         if channel is not None and not isinstance(channel, (str, int)):
             raise InputError(f"{where}.channel: expected a string or integer, got {channel!r}")
         bitrate = data.get("bitrate")
-        if bitrate is not None:
-            if isinstance(bitrate, bool) or not isinstance(bitrate, int) or not (
-                1_000 <= bitrate <= 1_000_000
-            ):
+        if bitrate is not None and (isinstance(bitrate, bool) or not isinstance(bitrate, int)
+                                    or not 1_000 <= bitrate <= 1_000_000):
                 raise InputError(
                     f"{where}.bitrate: {bitrate!r} must be an integer 1000..1000000 bit/s"
                 )

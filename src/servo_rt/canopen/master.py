@@ -20,6 +20,7 @@ import threading
 import time
 from dataclasses import dataclass
 from importlib.resources import files
+from typing import Self
 
 import can
 import canopen
@@ -341,8 +342,9 @@ class Master:
             self._notifier.stop()
             self._notifier = None
 
-    def __enter__(self) -> Master:
-        return self.open()
+    def __enter__(self) -> Self:
+        self.open()
+        return self
 
     def __exit__(self, *exc: object) -> None:
         self.close()
@@ -423,7 +425,7 @@ class Master:
                 self.write(map0 + i, 0, len(spec.objects))
                 self.write(comm0 + i, 2, spec.every if kind == "tpdo" else 1)
                 self.write(comm0 + i, 1, cob)
-        self.write(o.COMM_CYCLE_PERIOD, 0, int(round(period * 1e6)))
+        self.write(o.COMM_CYCLE_PERIOD, 0, round(period * 1e6))
         self.write(o.SYNC_OVERFLOW, 0, sync_overflow)
         self.cyclic = CyclicExchange(self, plan, sync_overflow)
         return self.cyclic

@@ -52,7 +52,7 @@ class Axis:
                                                  int(ff_enabled and ff is not None), mode, t0, st))
 
     @property
-    def cdata(self):  # noqa: ANN201
+    def cdata(self):
         return self._c
 
     @property

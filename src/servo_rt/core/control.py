@@ -46,7 +46,7 @@ class FeedForward:
         return ff
 
     @property
-    def cdata(self):  # noqa: ANN201 - cffi pointer
+    def cdata(self):
         return self._c
 
     @property
@@ -108,7 +108,7 @@ class PidParams:
         if not self.out_limit > 0:
             raise InputError(f"pid.out_limit: must be > 0 N*m, got {self.out_limit!r}")
 
-    def to_c(self):  # noqa: ANN201 - cffi pointer
+    def to_c(self):
         p = ffi.new("srt_pid_params *")
         for f in fields(self):
             setattr(p, f.name, getattr(self, f.name))

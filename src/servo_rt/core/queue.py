@@ -7,7 +7,7 @@ from servo_rt.core.ffi import check, ffi, lib
 from servo_rt.planner.segments import SEGMENT_DTYPE, SegmentTable
 
 
-def _segments_ptr(table: SegmentTable):  # noqa: ANN202
+def _segments_ptr(table: SegmentTable):
     data = np.ascontiguousarray(table.data)
     if data.dtype != SEGMENT_DTYPE:
         raise TypeError("segments must be SEGMENT_DTYPE")
@@ -27,7 +27,7 @@ def sample(table: SegmentTable, t: np.ndarray) -> np.ndarray:
     return out
 
 
-def push_table(queue_ptr, table: SegmentTable) -> int:  # noqa: ANN001
+def push_table(queue_ptr, table: SegmentTable) -> int:
     """Push all rows into a C queue; stops at the first failure and returns the count pushed.
 
     Raises CoreError with the code of the failing row after pushing the rows before it.

@@ -23,7 +23,7 @@ import os
 import socket
 import time
 from collections.abc import Iterator, Sequence
-from typing import Any
+from typing import Any, Self
 
 from servo_rt.daemon import protocol as P
 from servo_rt.errors import ServoRtError
@@ -59,7 +59,7 @@ class ControlClient:
     def close(self) -> None:
         self._sock.close()
 
-    def __enter__(self) -> ControlClient:
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, *exc: object) -> None:

@@ -146,7 +146,7 @@ class DriveLink:
     def drive_fault(self) -> bool:
         return bool(self.sample.statusword & SW.FAULT)
 
-    def _on_emcy(self, ev) -> None:  # noqa: ANN001 - EmcyEvent
+    def _on_emcy(self, ev) -> None:
         if ev.emcy.error_code:  # 0x0000 is "error reset / no error"
             self._emcy.append(f"0x{ev.emcy.error_code:04X}")
 

@@ -34,7 +34,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Self
 
 import numpy as np
 
@@ -165,7 +165,7 @@ class BusyThreads:
         self._threads = [threading.Thread(target=_busy_worker, args=(self._stop,),
                                           name=f"busy-{i}", daemon=True) for i in range(n)]
 
-    def __enter__(self) -> BusyThreads:
+    def __enter__(self) -> Self:
         for t in self._threads:
             t.start()
         return self
@@ -293,7 +293,7 @@ def _hist_stats(hist: dict[int, int], overflows: int, mx: float) -> LatencyStats
 
 def run_cyclictest(period_s: float, n: int, priority: int) -> ScenarioResult | None:
     """cyclictest at the same period; None (with the reason) if it is not installed."""
-    interval_us = int(round(period_s * 1e6))
+    interval_us = round(period_s * 1e6)
     hil = _load_hil_cyclictest()
     if hil is not None:
         try:
@@ -370,11 +370,11 @@ class BenchReport:
         return out
 
     def table(self) -> str:
-        lines = [f"loop jitter at {self.period_s * 1e6:g} us period ({1 / self.period_s:g} Hz), "
-                 f"{self.duration_s:g} s per scenario, latency in us "
-                 "(python: deadline -> cycle start, GIL included)",
-                 f"{'scenario':<22}{'sched':<15}{'ticks':>8}{'p50':>9}{'p99':>9}{'p99.9':>9}"
-                 f"{'max':>10}{'overruns':>10}{'missed':>8}"]
+        lines = [(f"loop jitter at {self.period_s * 1e6:g} us period ({1 / self.period_s:g} Hz), "
+                  f"{self.duration_s:g} s per scenario, latency in us "
+                  "(python: deadline -> cycle start, GIL included)"),
+                 (f"{'scenario':<22}{'sched':<15}{'ticks':>8}{'p50':>9}{'p99':>9}{'p99.9':>9}"
+                  f"{'max':>10}{'overruns':>10}{'missed':>8}")]
         for r in self.results:
             s = r.latency
             if s.n == 0:
@@ -461,7 +461,7 @@ def run_benchmark(period_s: float = 0.0005, duration_s: float = 10.0, *, busy: i
                   dma_latency: bool = True,
                   progress: Callable[[str], None] | None = None) -> BenchReport:
     """All scenarios at one period, ``rounds`` interleaved rounds of ``duration_s/rounds``."""
-    n = max(1, int(round(duration_s / period_s / max(1, rounds))))
+    n = max(1, round(duration_s / period_s / max(1, rounds)))
     rt = RtSettings(priority=priority, cpu=cpu, mlockall=mlock)
     names: list[str] = ["bare C", "python"] + ([f"python + {busy} busy"] if busy else []) + \
         (["cyclictest"] if cyclictest else [])

@@ -14,6 +14,7 @@ import errno as errno_mod
 import logging
 import os
 from dataclasses import asdict, dataclass
+from typing import Self
 
 import numpy as np
 
@@ -100,7 +101,7 @@ class RtLoop:
         if record < 0:
             raise InputError(f"record: must be >= 0 ticks, got {record}")
         self.period_s = float(period_s)
-        self.period_ns = int(round(period_s * 1e9))
+        self.period_ns = round(period_s * 1e9)
         self.policy = policy
         self._c = ffi.new("srt_rtloop *")
         self._timing = ffi.new("srt_tick_timing *")
@@ -264,7 +265,7 @@ class CpuDmaLatency:
             os.close(self._fd)
             self._fd = None
 
-    def __enter__(self) -> CpuDmaLatency:
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, *exc: object) -> None:

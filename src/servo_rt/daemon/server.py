@@ -25,7 +25,7 @@ import stat
 import threading
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Self
 
 from servo_rt.daemon import protocol as P
 from servo_rt.daemon.controller import Controller
@@ -105,7 +105,7 @@ class ControlServer:
             self._thread.join(timeout)
         self._close_all()
 
-    def __enter__(self) -> ControlServer:
+    def __enter__(self) -> Self:
         self.start()
         return self
 

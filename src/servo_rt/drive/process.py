@@ -124,7 +124,7 @@ def serve(bus: can.BusABC, node_id: int, cfg: DriveConfig, log_path: str | None)
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
-    fh = open(log_path, "w", newline="") if log_path else None
+    fh = open(log_path, "w", newline="") if log_path else None  # noqa: SIM115 (closed below)
     step_log = CsvStepLog(fh) if fh else None
     drive = SimulatedDrive(node_id, cfg, make_plant(cfg), on_step=step_log)
     try:

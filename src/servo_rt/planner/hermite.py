@@ -8,7 +8,7 @@ snap-continuous 9th degree).
 """
 from __future__ import annotations
 
-from functools import lru_cache
+from functools import cache
 from math import factorial
 
 import numpy as np
@@ -35,7 +35,7 @@ def septic(T: float, q0: float, v0: float, a0: float, j0: float,
     return c
 
 
-@lru_cache(maxsize=None)
+@cache
 def _hermite_inverse(m: int) -> np.ndarray:
     """Inverse of the (2m x 2m) matrix mapping coefficients to scaled end derivatives."""
     n = 2 * m
