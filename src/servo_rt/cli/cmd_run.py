@@ -30,16 +30,16 @@ def run(args: argparse.Namespace) -> int:
     notifier = SdNotifier()
     daemon = Daemon(cfg, bus, record=args.record)
     install_signal_handlers(daemon)
+    server = ControlServer(daemon, cfg.control.socket, mode=cfg.control.mode,
+                           group=cfg.control.group, max_line_bytes=cfg.control.max_line_bytes,
+                           max_clients=cfg.control.max_clients)
     try:
         try:
-            daemon.start(boot_timeout=args.boot_timeout)
+            # the control thread starts before the loop locks the memory (Daemon.start)
+            daemon.start(boot_timeout=args.boot_timeout, before_loop=server.start)
         except (MasterError, TimeoutError) as exc:
             raise InputError(f"drive {cfg.axes[0].node_id} on {cfg.bus.interface}:"
                              f"{cfg.bus.channel}: {exc}") from None
-        server = ControlServer(daemon, cfg.control.socket, mode=cfg.control.mode,
-                               group=cfg.control.group, max_line_bytes=cfg.control.max_line_bytes,
-                               max_clients=cfg.control.max_clients)
-        server.start()
         notifier.ready(f"servo loop at {1 / cfg.loop.period_s:g} Hz, socket "
                        f"{cfg.control.socket}")
         log.info("ready: %s, control socket %s", path, cfg.control.socket)
@@ -50,8 +50,8 @@ def run(args: argparse.Namespace) -> int:
             notifier.stopping("stopping")
             log.info("shutting down: %s", daemon.sm.state.value)
             daemon.shutdown()
-            server.stop()
     finally:
+        server.stop()          # safe if it never started
         bus.shutdown()
     st = daemon.sm.snapshot
     log.info("stopped in state %s%s", st.state.value,

@@ -113,12 +113,11 @@ def serve(config: str | None, socket_path: str, samples_path: str, record_ticks:
     bus = open_bus(replace(cfg.bus, allow_network=False).bus_config())
     daemon = Daemon(cfg, bus, record_timing=record_ticks, fast=fast)
     install_signal_handlers(daemon)
+    server = ControlServer(daemon, cfg.control.socket, mode=cfg.control.mode,
+                           max_line_bytes=cfg.control.max_line_bytes,
+                           max_clients=cfg.control.max_clients)
     try:
-        daemon.start()
-        server = ControlServer(daemon, cfg.control.socket, mode=cfg.control.mode,
-                               max_line_bytes=cfg.control.max_line_bytes,
-                               max_clients=cfg.control.max_clients)
-        server.start()
+        daemon.start(before_loop=server.start)     # as servo-rt run: threads first
         if control_priority:
             _control_thread_fifo(server, control_priority)
         print("bench daemon: ready", flush=True)
@@ -127,8 +126,8 @@ def serve(config: str | None, socket_path: str, samples_path: str, record_ticks:
         finally:
             cpu_s = thread_cpu_seconds()
             daemon.shutdown()
-            server.stop()
     finally:
+        server.stop()
         bus.shutdown()
     lt = daemon.loop
     assert lt is not None

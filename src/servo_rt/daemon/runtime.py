@@ -25,7 +25,7 @@ import signal
 import threading
 import time
 from collections import deque
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -667,7 +667,13 @@ class Daemon:
             self.saturated = 0
 
     # ================================================================ life cycle (main thread)
-    def start(self, *, boot_timeout: float = 6.0) -> None:
+    def start(self, *, boot_timeout: float = 6.0,
+              before_loop: Callable[[], None] | None = None) -> None:
+        """Boot the drive, then start the loop thread. ``before_loop`` runs in between: start
+        there every thread the daemon needs (the control server). The loop locks the process'
+        memory (mlockall, current and future), and a thread started after that holds the GIL
+        while the kernel populates its stack (measured here: 2-5 ms for the default 8 MiB),
+        which would delay the Python part of the first ticks by as much."""
         lp = self.cfg.loop
         # no deep C-states while the loop runs (as cyclictest does); a warning if not permitted
         self._dma = CpuDmaLatency(0) if lp.rt_priority else None
@@ -675,6 +681,8 @@ class Daemon:
         log.info("drive %d booted: %d counts/rev, gear %g, rated torque %g N*m",
                  self.ax_cfg.node_id, scaling.counts_per_rev, scaling.gear_ratio,
                  scaling.rated_torque)
+        if before_loop is not None:
+            before_loop()
         fast = self.link.fastio is not None
         if fast:
             self._prepare_fast(0.0)
