@@ -29,6 +29,8 @@ from typing import Any
 
 import numpy as np
 
+from servo_rt.daemon.state import timing_fault
+
 REPO = Path(__file__).resolve().parents[2]
 DATA = REPO / "src" / "servo_rt" / "data"
 EXAMPLE = DATA / "axis-sim.toml"
@@ -287,23 +289,10 @@ def rig(ns: Any, tmp: Path, overrides: Mapping[str, Mapping[str, Any]],
 
 #: FAULT reasons that come from the machine's scheduling, not from the behaviour under test: a
 #: scenario that meets one before its check is retried (see retry_stalls).
-TIMING_FAULTS = ("feedback-lost", "heartbeat-lost", "overrun")
-TIMING_EMCY = ("0x8700", "0x8250")        # drive: SYNC loss, RPDO timeout (wall-time watchdogs)
 
 
 class Stalled(Exception):
     """The run hit a timing fault (VM stall) before what the scenario checks."""
-
-
-def timing_fault(status: Mapping[str, Any]) -> str | None:
-    """'reason: detail' if status is a FAULT caused by scheduling, else None."""
-    f = status.get("fault")
-    if status.get("state") != "FAULT" or not f:
-        return None
-    if f["reason"] in TIMING_FAULTS or (f["reason"] in ("emcy", "drive-fault") and
-                                        any(c in f["detail"] for c in TIMING_EMCY)):
-        return f"{f['reason']}: {f['detail']}"
-    return None
 
 
 def retry_stalls(scenario: Callable[[int], Any], attempts: int = 3) -> tuple[Any, list[str]]:

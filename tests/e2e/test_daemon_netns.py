@@ -32,11 +32,11 @@ import numpy as np
 import pytest
 from netns import NetNamespace, netns_available
 
+from servo_rt.daemon.state import TIMING_EMCY, TIMING_FAULTS, timing_fault
+
 from .daemon_helpers import (
     RAD_PER_COUNT,
     TAU_QUANTUM,
-    TIMING_EMCY,
-    TIMING_FAULTS,
     Stalled,
     check_state_names,
     planned_move,
@@ -44,7 +44,6 @@ from .daemon_helpers import (
     retry_stalls,
     rig,
     state_code,
-    timing_fault,
 )
 
 _ok, _why = netns_available()

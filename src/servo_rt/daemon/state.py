@@ -1,4 +1,4 @@
-"""The daemon's state machine (a draft to wire to CiA 402 and the axis; pure logic, no I/O).
+"""The daemon's state machine (pure logic, no I/O) and the FAULTs that are timing faults.
 
 States::
 
@@ -16,7 +16,9 @@ nothing.
 from __future__ import annotations
 
 import enum
+from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Any
 
 
 class State(enum.Enum):
@@ -157,3 +159,23 @@ class StateMachine:
         """Any state -> FAULT; the first reason is kept until fault-reset."""
         if self.state is not State.FAULT:
             self._set(State.FAULT, reason, detail)
+
+
+# FAULTs that the machine's scheduling causes (a stall of the loop, of the drive process or
+# of the bus), not the motion: the loop's own watchdogs, and the drive's wall-time watchdogs
+# reported by EMCY (0x8700 SYNC loss, 0x8250 RPDO timeout)
+TIMING_FAULTS = ("feedback-lost", "heartbeat-lost", "overrun")
+TIMING_EMCY = ("0x8700", "0x8250")
+
+
+def timing_fault(status: Mapping[str, Any]) -> str | None:
+    """``'reason: detail'`` if the ``status`` reply reports a FAULT caused by scheduling (see
+    TIMING_FAULTS), else None."""
+    f = status.get("fault")
+    if status.get("state") != "FAULT" or not f:
+        return None
+    reason, detail = str(f.get("reason", "")), str(f.get("detail", ""))
+    if reason in TIMING_FAULTS or (reason in ("emcy", "drive-fault") and
+                                   any(c in detail for c in TIMING_EMCY)):
+        return f"{reason}: {detail}"
+    return None

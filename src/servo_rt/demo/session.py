@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from servo_rt.daemon.client import ControlClient, ControlError
+from servo_rt.daemon.state import timing_fault
 from servo_rt.demo.bus import axis_config_for
 from servo_rt.demo.moves import WINDOW_END, MoveSpec
 
@@ -25,7 +26,13 @@ READY_LINE = "servo-rt: ready"
 
 
 class DemoFailure(RuntimeError):
-    """Something in the session went wrong; the message says what (one or a few lines)."""
+    """Something in the session went wrong; the message says what (one or a few lines).
+    ``timing``: the daemon's FAULT was a timing fault (servo_rt.daemon.state.timing_fault:
+    the machine stalled the loop or the drive process), not a fault of the motion."""
+
+    def __init__(self, message: str, timing: str | None = None) -> None:
+        super().__init__(message)
+        self.timing = timing
 
 
 def data_file(name: str) -> Path:
@@ -182,7 +189,7 @@ class DemoSession:
             st = c.status()
             if st["state"] == "FAULT":
                 raise DemoFailure(f"FAULT before move {n}/{total} ({spec.label}): "
-                                  f"{self._fault_text(st)}") from None
+                                  f"{self._fault_text(st)}", timing_fault(st)) from None
             raise DemoFailure(f"move {n}/{total} ({spec.label}) refused: {exc.message}") from None
         t_start, t_end = float(rep["t_start"]), float(rep["t_end"])
         # ticks run = recording rows: wait until the residual window (WINDOW_END s of plant
@@ -198,7 +205,7 @@ class DemoSession:
             state = st["state"]
             if state == "FAULT":
                 raise DemoFailure(f"FAULT during move {n}/{total} ({spec.label}): "
-                                  f"{self._fault_text(st)}")
+                                  f"{self._fault_text(st)}", timing_fault(st))
             ax = st["axes"][self.axis_name]
             ended = float(st["t"]) >= t_end
             if ended and state == "ENABLED" and not done_reported:

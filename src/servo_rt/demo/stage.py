@@ -38,6 +38,7 @@ from servo_rt.demo.session import DemoFailure, DemoSession, MoveRun, data_file
 from servo_rt.jsonreport import write_json
 
 LEAD_S = 0.02     # s: the offline session starts its first move this long after t = 0
+ATTEMPTS = 3      # sessions at most when one ends in a timing FAULT (a stall of this machine)
 
 
 class Progress:
@@ -123,7 +124,7 @@ def _loop_line(loop: dict[str, Any]) -> str:
 
 
 def report(out: Path, bus: str, runs: Sequence[MoveRun], res: dict[str, Any],
-           session: DemoSession, t_total: float) -> Path:
+           session: DemoSession, t_total: float, retried: Sequence[str] = ()) -> Path:
     labels = {r.spec.key: r.spec.label for r in runs}
     short = {r.spec.key: r.spec.short for r in runs}
     can: dict[str, Trace] = res["can"]
@@ -167,6 +168,8 @@ def report(out: Path, bus: str, runs: Sequence[MoveRun], res: dict[str, Any],
     for r in runs:
         for n in r.notes:
             print(f"  note ({r.spec.label}): {n}")
+    for n in retried:
+        print(f"  note: {n}; these figures are from the session that ran to the end")
     files: dict[str, Path] = {}
     try:
         files["tip_acc_png"] = plot_tip_acc(can, offline, labels, out / "demo-tip-acc.png")
@@ -202,6 +205,7 @@ def report(out: Path, bus: str, runs: Sequence[MoveRun], res: dict[str, Any],
         "units": METRIC_UNITS,
         "files": files,
         "run_time_s": t_total,
+        "attempts_cut_short": list(retried),
     }
     path = write_json(out / "demo.json", data)
     print("  wrote: " + ", ".join(str(files[k]) for k in ("tip_acc_png", "moves_png",
@@ -213,7 +217,10 @@ def report(out: Path, bus: str, runs: Sequence[MoveRun], res: dict[str, Any],
 
 
 def run_stage(out: Path, interface: str, channel: str, bus: str, *, rt_priority: int = 70,
-              progress: Progress | None = None) -> int:
+              progress: Progress | None = None, attempts: int = ATTEMPTS) -> int:
+    """The bus part of the demo. A session that ends in a timing FAULT (a stall of this
+    machine, see servo_rt.daemon.state.timing_fault) runs again, up to ``attempts`` sessions
+    in all; the report names the attempts that were cut short. Any other failure ends it."""
     from servo_rt.bus import netns_is_private
 
     progress = progress or Progress()
@@ -223,23 +230,36 @@ def run_stage(out: Path, interface: str, channel: str, bus: str, *, rt_priority:
         return 2
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.monotonic()
-    with tempfile.TemporaryDirectory(prefix="servo-rt-demo-") as work:
-        session = DemoSession(out, Path(work), interface, channel, progress,
-                              rt_priority=rt_priority)
-        try:
-            session.start()
-            runs = session.run_moves(SESSION)
-            session.stop()
-        except DemoFailure as exc:
-            session.close()
-            print(f"servo-rt demo: error: {exc}", file=sys.stderr, flush=True)
-            return 1
-        except KeyboardInterrupt:
-            session.close()
-            print("servo-rt demo: interrupted; drive and daemon stopped", file=sys.stderr)
-            return 130
-        finally:
-            session.close()
+    retried: list[str] = []
+    for attempt in range(1, attempts + 1):
+        with tempfile.TemporaryDirectory(prefix="servo-rt-demo-") as work:
+            session = DemoSession(out, Path(work), interface, channel, progress,
+                                  rt_priority=rt_priority)
+            try:
+                session.start()
+                runs = session.run_moves(SESSION)
+                session.stop()
+            except DemoFailure as exc:
+                session.close()
+                if exc.timing is None or attempt == attempts:
+                    for note in retried:
+                        print(f"servo-rt demo: {note}", file=sys.stderr)
+                    print(f"servo-rt demo: error: {exc}", file=sys.stderr, flush=True)
+                    return 1
+                retried.append(f"attempt {attempt} of {attempts} ended in a timing FAULT "
+                               f"({exc.timing})")
+                progress(f"{retried[-1]}: this machine stalled the loop or the drive process "
+                         "longer than the watchdogs allow (a real-time PC does not); the "
+                         "daemon faulted as it must. Starting the session again with a new "
+                         "drive and daemon")
+                continue
+            except KeyboardInterrupt:
+                session.close()
+                print("servo-rt demo: interrupted; drive and daemon stopped", file=sys.stderr)
+                return 130
+            finally:
+                session.close()
+        break
     if session.daemon_rc != 0:
         print(f"servo-rt demo: error: the daemon exited with status {session.daemon_rc}; "
               f"see {session.daemon_out}", file=sys.stderr)
@@ -254,7 +274,7 @@ def run_stage(out: Path, interface: str, channel: str, bus: str, *, rt_priority:
         print(f"servo-rt demo: error: cannot line up the drive log and the recording: {exc}",
               file=sys.stderr)
         return 1
-    report(out, bus, runs, res, session, time.monotonic() - t0)
+    report(out, bus, runs, res, session, time.monotonic() - t0, retried)
     return 0
 
 
