@@ -85,3 +85,27 @@ def test_ctl_against_a_fake_daemon(sockdir, capsys):
         assert main(["ctl", "--socket", path, "move"]) == 2          # no waypoints: InputError
     assert main(["ctl", "--socket", str(sockdir / "none.sock"), "ping"]) == 1
     assert "cannot connect" in capsys.readouterr().err
+
+
+def test_ctl_move_options_reach_the_daemon(sockdir, capsys):
+    path = str(sockdir / "ctl.sock")
+    fake = FakeController()
+    with ControlServer(fake, path):
+        assert main(["ctl", "--socket", path, "enable"]) == 0
+        assert main(["ctl", "--socket", path, "move", "--profile", "trapezoid", "--accel",
+                     "20000", "--no-ff", "2:0.82"]) == 0
+        assert fake.last_options == {"profile": "trapezoid", "accel": 20000.0,
+                                     "feedforward": False}
+    fake = FakeController()
+    with ControlServer(fake, path):
+        assert main(["ctl", "--socket", path, "enable"]) == 0
+        assert main(["ctl", "--socket", path, "move", "1:0.5"]) == 0
+        # no option given: the daemon's defaults (the protocol fills in profile septic)
+        assert {k: v for k, v in fake.last_options.items() if k != "profile"} == {}
+        assert fake.last_options.get("profile", "septic") == "septic"
+        assert main(["ctl", "--socket", path, "append", "--more", "1:0.5"]) == 0
+        assert fake.last_options.get("more") is True and "feedforward" not in fake.last_options
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as e:                   # argparse: exit 2, names the choice
+        main(["ctl", "--socket", path, "move", "--profile", "scurve", "1:0.5"])
+    assert e.value.code == 2 and "invalid choice: 'scurve'" in capsys.readouterr().err

@@ -3,7 +3,7 @@ then; the classification of FAULTs is servo_rt.daemon.state.timing_fault."""
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import pytest
 
@@ -40,7 +40,7 @@ def test_timing_fault_names_the_faults_a_stall_causes(status: dict[str, Any],
 class _Session:
     """Stands in for DemoSession: each run_moves raises the next scripted failure."""
 
-    script: list[DemoFailure] = []
+    script: ClassVar[list[DemoFailure]] = []
     made = 0
 
     def __init__(self, *_: Any, **__: Any) -> None:

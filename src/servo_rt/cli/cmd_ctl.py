@@ -3,11 +3,13 @@
     servo-rt ctl enable
     servo-rt ctl move 1.57:0.5 0:0.5                 # q:T pairs (rad, s), v a j unknown
     servo-rt ctl move 1.57,0,0,0,0.5                 # q,v,a,j,T; empty or "null" = unknown
+    servo-rt ctl move --profile trapezoid --accel 20000 --no-ff 162:0.82   # Fig. 9 baseline
     servo-rt ctl append --file more.json             # a JSON list of waypoints
     servo-rt ctl status [--json]
     servo-rt ctl subscribe --decimation 20 --count 10
     servo-rt ctl raw '{"cmd": "ping"}'
 
+Positions are rad on the axis' configured side ([[axes]] side = "motor" or "link"), T in s.
 The socket is --socket, else [control] socket of --config, else $SERVO_RT_SOCKET, else
 /run/servo-rt/control.sock. Exit status: 0 ok, 1 error reply or no daemon, 2 bad arguments.
 """
@@ -97,6 +99,20 @@ def _print_status(st: dict[str, Any]) -> None:
         print("  loop: " + ", ".join(f"{k} {v}" for k, v in loop.items()))
 
 
+def _move_options(args: argparse.Namespace) -> dict[str, Any]:
+    """The move options given on the command line (docs/control-protocol.md, Move options);
+    the daemon checks them (e.g. accel without the trapezoid profile)."""
+    opts: dict[str, Any] = {}
+    if args.feedforward is not None:
+        opts["feedforward"] = args.feedforward
+    if args.more:
+        opts["more"] = True
+    for key in ("profile", "accel"):
+        if getattr(args, key, None) is not None:
+            opts[key] = getattr(args, key)
+    return opts
+
+
 def run(args: argparse.Namespace) -> int:
     from servo_rt.daemon.client import ControlClient, ControlError
 
@@ -125,7 +141,8 @@ def run(args: argparse.Namespace) -> int:
                         print(f"servo-rt ctl: {ev['dropped']} samples dropped", file=sys.stderr)
                 return 0
             if cmd in ("move", "append"):
-                result = c.request(cmd, axis=args.axis, waypoints=_waypoints(args))
+                result = c.request(cmd, axis=args.axis, waypoints=_waypoints(args),
+                                   **_move_options(args))
             elif cmd == "status":
                 result = c.status()
                 if not args.json:
@@ -163,6 +180,17 @@ def register(sub: argparse._SubParsersAction) -> None:
                                                    "rad/s^3, s); empty = unknown")
         c.add_argument("--file", help="JSON list of waypoints ({q, v, a, j, T} or lists)")
         c.add_argument("--axis", help="axis name (default: the first)")
+        c.add_argument("--no-ff", dest="feedforward", action="store_false", default=None,
+                       help="PID only for these waypoints (fourth-order feed-forward off)")
+        c.add_argument("--more", action="store_true",
+                       help="more waypoints follow with append (a singular last one is held)")
+        if name == "move":
+            c.add_argument("--profile", choices=("septic", "trapezoid"),
+                           help="septic (default): the jerk-continuous planner; trapezoid: "
+                                "one target q:T from rest, for comparison")
+            c.add_argument("--accel", type=float, metavar="RAD_S2",
+                           help="rad/s^2, the trapezoid's acceleration (default: the axis' "
+                                "acceleration limit)")
     c = csub.add_parser("status", help="state, positions, queue, loop statistics")
     c.add_argument("--json", action="store_true", help="print the raw JSON result")
     csub.add_parser("ping", help="check that the daemon answers")

@@ -67,6 +67,7 @@ class FakeController:
         self.position = 0.0
         self.ring = TelemetryRing(ring)
         self.calls: list[tuple[str, Any]] = []
+        self.last_options: dict[str, Any] = {}    # of the last move/append
         self.k = 0
 
     def limits(self) -> Mapping[str, Limits]:
@@ -94,6 +95,7 @@ class FakeController:
     def move(self, axis: str | None, waypoints: Sequence[Waypoint],
              options: Mapping[str, Any] | None = None) -> dict[str, Any]:
         self.calls.append(("move", axis))
+        self.last_options = dict(options or {})
         self._room(waypoints)
         self.sm.move()
         self.queue = list(waypoints)
@@ -102,6 +104,7 @@ class FakeController:
     def append(self, axis: str | None, waypoints: Sequence[Waypoint],
                options: Mapping[str, Any] | None = None) -> dict[str, Any]:
         self.calls.append(("append", axis))
+        self.last_options = dict(options or {})
         self._room(waypoints)
         self.sm.append()
         self.queue.extend(waypoints)
