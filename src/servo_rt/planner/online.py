@@ -9,6 +9,15 @@ lookahead allows:
   not to be the last waypoint (the next push, or ``push(..., last=False)`` semantics
   below); the state the cubic reaches at P3 starts the next group.
 
+Case III is not chained. In a run of more than two singular waypoints, a Case III group
+that started from the state another Case III computed would feed that state forward again,
+and the recurrence is unstable: the coefficients grew about 3x per waypoint (1e3 after 10
+waypoints of a smooth 20 rad stream, overflow after 600). So when the start state is the end
+of a Case III cubic and P2 and P3 are singular, P2 gets the velocity and acceleration of the
+parabola through the positions of P1, P2, P3 (jerk 0; the PVT baseline's rule for the
+velocity) and the group is Case I. Only positions enter the estimate, so no error is carried
+from group to group; runs of one or two singular waypoints are planned as before.
+
 The data of at most two waypoints beyond the current start enter any group.  A
 singular waypoint that might still be the end of the stream is held until the
 next waypoint arrives or ``finish()`` is called, because a singular last
@@ -46,6 +55,8 @@ class OnlinePlanner:
         self._t = float(t0)
         self._pending: list[Waypoint] = []
         self._finished = False
+        self._derived = False      # the start state was computed (Case III) or estimated
+        self._back: tuple[float, float] | None = None  # (q, T) of the waypoint before the start
 
     # -- public -----------------------------------------------------------
     @property
@@ -113,7 +124,10 @@ class OnlinePlanner:
             if not p3.singular:
                 out.append(self._case2(p2, p3))
             elif len(self._pending) >= 3:
-                out.append(self._case3(p2, p3))
+                if self._derived:                      # a longer run: do not chain Case III
+                    out.append(self._case1(self._estimate(p2, p3), derived=True))
+                else:
+                    out.append(self._case3(p2, p3))
             else:
                 break  # P3 may be the last waypoint (then at rest): wait
         return SegmentTable(np.concatenate(out)) if out else SegmentTable.empty()
@@ -121,18 +135,42 @@ class OnlinePlanner:
     def _rows(self, n: int) -> np.ndarray:
         return np.zeros(n, SEGMENT_DTYPE)
 
-    def _advance(self, wp: Waypoint, state: State, steps: int) -> None:
+    def _advance(self, wp: Waypoint, state: State, steps: int, *, derived: bool = False
+                 ) -> None:
+        before = self._pending[steps - 2] if steps >= 2 else None
+        self._back = ((before.q, float(before.T)) if before is not None  # type: ignore[arg-type]
+                      else (self._state[0], float(self._T)))  # type: ignore[arg-type]
         self._state = state
         self._T = wp.T
         self._index += steps
+        self._derived = derived
         del self._pending[:steps]
 
-    def _case1(self, p2: Waypoint) -> np.ndarray:
+    def _estimate(self, p2: Waypoint, p3: Waypoint) -> Waypoint:
+        """P2 with v, a, j of the polynomial through the positions of P0 (if known), P1, P2
+        and P3: a cubic, or the parabola (j = 0) at the start of a stream."""
+        T1, T2 = float(self._T), float(p2.T)  # type: ignore[arg-type]
+        q1 = self._state[0]
+        if self._back is None:
+            s1, s2 = (p2.q - q1) / T1, (p3.q - p2.q) / T2
+            return replace(p2, v=(T2 * s1 + T1 * s2) / (T1 + T2), a=2.0 * (s2 - s1) / (T1 + T2),
+                           j=0.0)
+        q0, T0 = self._back
+        # Newton form on the nodes x0 = -(T0 + T1), x1 = -T1, x2 = 0 (P2), x3 = T2
+        x0, x1, x3 = -(T0 + T1), -T1, T2
+        f01, f12, f23 = (q1 - q0) / T0, (p2.q - q1) / T1, (p3.q - p2.q) / T2
+        f012, f123 = (f12 - f01) / (0.0 - x0), (f23 - f12) / (x3 - x1)
+        f0123 = (f123 - f012) / (x3 - x0)
+        v = f01 + f012 * (-x0 - x1) + f0123 * (x0 * x1)
+        a = 2.0 * f012 - 2.0 * f0123 * (x0 + x1)
+        return replace(p2, v=v, a=a, j=6.0 * f0123)
+
+    def _case1(self, p2: Waypoint, derived: bool = False) -> np.ndarray:
         T1 = float(self._T)  # type: ignore[arg-type]
         rows = self._rows(1)
         rows[0] = (self._t, T1, septic(T1, *self._state, *p2.state()), 7, self._index)
         self._t += T1
-        self._advance(p2, p2.state(), 1)
+        self._advance(p2, p2.state(), 1, derived=derived)
         return rows
 
     def _case2(self, p2: Waypoint, p3: Waypoint) -> np.ndarray:
@@ -169,7 +207,7 @@ class OnlinePlanner:
         rows[1] = (self._t + T1, T2, c2, 3, self._index + 1)
         # chain start times exactly as the C queue does (t1 = t0 + T), so knots agree to the bit
         self._t = (self._t + T1) + T2
-        self._advance(p3, s3, 2)
+        self._advance(p3, s3, 2, derived=True)
         return rows
 
 
