@@ -129,3 +129,20 @@ def test_fuzz_only_protocol_errors(obj):
         return
     for w in r.waypoints:   # whatever passes is finite, positive T and within limits
         assert math.isfinite(w.q) and w.T > 0 and -3 <= w.q <= 3
+
+
+def test_at_most_max_waypoints_in_one_request():
+    wps = [{"q": 0.001 * i, "T": 0.01} for i in range(P.MAX_WAYPOINTS + 1)]
+    assert len(parse({"cmd": "append", "waypoints": wps[:-1]}).waypoints) == P.MAX_WAYPOINTS
+    e = perr({"cmd": "move", "waypoints": wps})
+    assert e.code == P.E_WAYPOINT
+    assert f"{P.MAX_WAYPOINTS + 1} in one request, more than {P.MAX_WAYPOINTS}; stream them " \
+           "with append" in str(e)
+    # a full request of q:T waypoints fits in a line of the default length (64 KiB), and its
+    # segments in the C segment queue
+    from servo_rt.core.ffi import lib
+    from servo_rt.daemon.config import ControlSection
+    line = P.request_line("move", 1, waypoints=[{"q": -123.456789012345, "T": 0.0123456789012}
+                                                for _ in range(P.MAX_WAYPOINTS)])
+    assert len(line) <= ControlSection().max_line_bytes
+    assert P.MAX_WAYPOINTS + 1 <= lib.SRT_QUEUE_CAP

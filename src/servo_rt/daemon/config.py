@@ -166,7 +166,8 @@ class ControlSection:
     socket: str = DEFAULT_SOCKET
     mode: int = 0o660                   # file mode of the socket; no access for others allowed
     group: str = ""                     # group to chown the socket to ("": the process' group)
-    max_line_bytes: int = 1 << 20       # longest request line accepted
+    max_line_bytes: int = 1 << 16       # longest request line accepted (json.loads holds the
+                                        # GIL: 0.9 ms for 70 kB, 6.6 ms for 700 kB measured)
     max_clients: int = 16
 
 

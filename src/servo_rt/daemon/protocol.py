@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from typing import Any
 
 PROTOCOL_VERSION = 1
-MAX_WAYPOINTS = 10_000             # per request
+MAX_WAYPOINTS = 1_000              # per request (the C segment queue holds 1024 segments)
 MAX_DECIMATION = 1_000_000
 
 # error codes (stable strings; docs/control-protocol.md)

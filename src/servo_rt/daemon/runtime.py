@@ -51,6 +51,7 @@ log = logging.getLogger("servo_rt.daemon")
 
 LEAD_S = 0.02               # a new move starts this long after the request (s)
 PUSH_PER_TICK = 16          # segments the loop moves from the inbox into the C queue per tick
+CHECK_BLOCK = 4096          # path samples per numpy call when a request is checked (GIL)
 STATUS = {0: "ok", 1: "hold", 2: "starved", 3: "waiting"}
 
 
@@ -295,7 +296,14 @@ class Daemon:
         if not len(table):
             return
         lim = self._limits[self.ax_cfg.name]
-        t = np.linspace(table.t_start, table.t_end, 40 * len(table) + 1)
+        t_all = np.linspace(table.t_start, table.t_end, 40 * len(table) + 1)
+        # in blocks: one numpy call over the whole path (40 samples per segment, 10
+        # coefficients each) held the GIL for milliseconds, and the loop's Python
+        # bookkeeping waits for the GIL (csrc/canio.c sends the frames, but only after it)
+        for b in range(0, len(t_all), CHECK_BLOCK):
+            self._check_block(table, t_all[b:b + CHECK_BLOCK], lim)
+
+    def _check_block(self, table: SegmentTable, t: np.ndarray, lim: Limits) -> None:
         st = table.evaluate(t, order=3)
         checks = ((0, "position", "rad"), (1, "velocity", "rad/s"), (2, "acceleration",
                                                                       "rad/s^2"))

@@ -27,6 +27,7 @@ import numpy as np
 
 MAX_DEGREE = 9
 NCOEF = MAX_DEGREE + 1
+CONCAT_FAN_IN = 32    # tables joined per np.concatenate call (see SegmentTable.concat)
 
 SEGMENT_DTYPE = np.dtype(
     [
@@ -72,9 +73,16 @@ class SegmentTable:
 
     @staticmethod
     def concat(tables: Iterable[SegmentTable]) -> SegmentTable:
+        """One table of all segments, in order. Joined CONCAT_FAN_IN at a time: one
+        np.concatenate of a few thousand small tables holds the GIL for milliseconds (4 ms
+        for 2000 measured), which in the daemon's control thread delays the loop's Python
+        bookkeeping by as much."""
         parts = [t.data for t in tables]
         if not parts:
             return SegmentTable.empty()
+        while len(parts) > CONCAT_FAN_IN:
+            parts = [np.concatenate(parts[i:i + CONCAT_FAN_IN])
+                     for i in range(0, len(parts), CONCAT_FAN_IN)]
         return SegmentTable(np.concatenate(parts))
 
     # -- views ---------------------------------------------------------------
