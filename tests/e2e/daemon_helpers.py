@@ -426,7 +426,10 @@ def check_vm_daemon_run(r: Any, out: Path, output: str) -> tuple[dict[str, Any],
     result.json written without errors, the move completed (ENABLED, no fault, held for
     VM_HOLD_S of control time), daemon and plant exited 0, the drive disabled at the end.
     Returns (result, the daemon's output, the drive log's rows, the final position error in
-    rad motor side: the last enabled row's position minus the target)."""
+    rad motor side: the mean over the last VM_SETTLE_ROWS enabled drive steps of the position
+    minus the target. Not the last step's: at this period and these gains the arm hunts
+    around the target in a friction limit cycle of a few hundredths of a rad (one run:
+    -0.057 .. +0.019 rad over the last second, mean -0.022), so one sample of it says little)."""
     from servo_rt.drive.process import read_step_log
 
     res_file = out / "result.json"
@@ -443,7 +446,8 @@ def check_vm_daemon_run(r: Any, out: Path, output: str) -> tuple[dict[str, Any],
     rows = read_step_log(out / "run" / "drive.csv")
     enabled = [i for i, x in enumerate(rows) if x["state"] == "OPERATION_ENABLED"]
     assert enabled and rows[-1]["state"] != "OPERATION_ENABLED"      # disabled at the end
-    return res, daemon_out, rows, rows[enabled[-1]]["motor_q"] - VM_MOVE[0]
+    last = [rows[i]["motor_q"] for i in enabled[-VM_SETTLE_ROWS:]]
+    return res, daemon_out, rows, float(np.mean(last)) - VM_MOVE[0]
 
 
 # ------------------------------------------------------------------------------ VM guest
@@ -471,6 +475,7 @@ VM_OVERRIDES: dict[str, dict[str, Any]] = {
 }
 VM_MOVE = (40.0, 2.0)          # rad motor side, s
 VM_HOLD_S = 4.0                # s of control time held after the move
+VM_SETTLE_ROWS = 100           # drive steps (1 s at VM_PERIOD) the final position is averaged on
 
 
 def vm_guest(out: Path) -> int:

@@ -42,7 +42,7 @@ def test_daemon_ctl_move_over_vcan0_in_one_vm(tmp_path: Path) -> None:
     log = KEEP / f"candump-{NAME}.log"
     res, _, rows, err = check_vm_daemon_run(r, out, output)
     st = res["status"]
-    print(f"\nVM: {r.duration:.0f} s; final position {err:+.4g} rad ({err / RAD_PER_COUNT:+.0f} "
+    print(f"\nVM: {r.duration:.0f} s; final position (mean of the last 1 s) {err:+.4g} rad ({err / RAD_PER_COUNT:+.0f} "
           f"counts) motor side; loop {st['loop'].get('ticks')} ticks, overruns "
           f"{st['loop'].get('overruns')}; counters {st['counters']}")
     assert abs(err) <= POS_TOL_RAD

@@ -43,7 +43,7 @@ def test_daemon_move_with_the_c_fast_path_over_vcan0(tmp_path: Path) -> None:
     assert "CAN fast path on" in daemon_out, daemon_out[-3000:]
     st = res["status"]
     assert st["bus"]["cycles"] >= st["loop"]["ticks"] - 2 > 0, (st["bus"], st["loop"])
-    print(f"\nVM: {r.duration:.0f} s; final position {err:+.4g} rad ({err / RAD_PER_COUNT:+.0f} "
+    print(f"\nVM: {r.duration:.0f} s; final position (mean of the last 1 s) {err:+.4g} rad ({err / RAD_PER_COUNT:+.0f} "
           f"counts) motor side; loop {st['loop'].get('ticks')} ticks; bus {st['bus']}; "
           f"counters {st['counters']}")
     assert abs(err) <= POS_TOL_RAD
