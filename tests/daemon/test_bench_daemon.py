@@ -121,6 +121,8 @@ def test_the_benchmark_rides_out_a_vm_stall_with_the_example_config() -> None:
     assert cfg.loop.overrun == "catch-up" and cfg.loop.overrun_fault_after > 0
     b = stall_tolerant(cfg)
     assert (b.loop.overrun, b.loop.overrun_fault_after) == ("skip", 0)
+    assert cfg.loop.feedback_timeout_ticks * cfg.loop.period_s < STALL_TIMEOUT_S
+    assert b.loop.feedback_timeout_ticks * b.loop.period_s == pytest.approx(STALL_TIMEOUT_S)
     assert cfg.axes[0].sync_timeout_s < STALL_TIMEOUT_S          # 0: the drive's 20 periods
     for ax in b.axes:
         assert ax.sync_timeout_s == ax.heartbeat_timeout_s == STALL_TIMEOUT_S

@@ -70,12 +70,17 @@ def stall_tolerant(cfg: Any) -> Any:
     """The example configuration as the benchmark runs it. The example runs the per-SYNC
     simulated drive in catch-up; a jitter measurement wants a real drive's policy (skip what
     was missed) and no overrun FAULT ending the run on one stall of this shared VM. For the
-    same reason the drive's SYNC watchdog and the heartbeat consumer get STALL_TIMEOUT_S (a
-    25 ms stall of the VM trips the 10 ms default watchdog and ends the stream, EMCY 0x8700)."""
+    same reason the drive's SYNC watchdog, the heartbeat consumer and the loop's feedback
+    timeout get STALL_TIMEOUT_S (a 25 ms stall of the VM tripped the 10 ms default watchdog
+    and ended a stream in EMCY 0x8700; a stall of the drive process, the 20-tick feedback
+    timeout before a stream began)."""
     axes = tuple(replace(ax, sync_timeout_s=max(ax.sync_timeout_s, STALL_TIMEOUT_S),
                          heartbeat_timeout_s=max(ax.heartbeat_timeout_s, STALL_TIMEOUT_S))
                  for ax in cfg.axes)
-    return replace(cfg, loop=replace(cfg.loop, overrun="skip", overrun_fault_after=0),
+    ticks = math.ceil(STALL_TIMEOUT_S / cfg.loop.period_s)
+    return replace(cfg, loop=replace(cfg.loop, overrun="skip", overrun_fault_after=0,
+                                     feedback_timeout_ticks=max(cfg.loop.feedback_timeout_ticks,
+                                                                ticks)),
                    axes=axes)
 
 
