@@ -3,42 +3,13 @@ runner for commands in a private network namespace (udp_multicast; skipped unles
 from __future__ import annotations
 
 import subprocess
-import threading
-import uuid
 from collections.abc import Callable, Iterator, Sequence
 
-import can
 import pytest
 
 from servo_rt.bus.netns import netns_available, run_in_netns
-from servo_rt.drive import DriveConfig, RigidInertia, SimulatedDrive
-from servo_rt.drive.process import run_drive
-from servo_rt.drive.sim import StepRecord
 
-
-class VirtualDrive:
-    """A SimulatedDrive served by a thread on a private `virtual` channel."""
-
-    def __init__(self, cfg: DriveConfig | None = None, node_id: int = 1) -> None:
-        self.channel = f"servo-rt-{uuid.uuid4().hex}"
-        self.records: list[StepRecord] = []
-        self.drive = SimulatedDrive(node_id, cfg or DriveConfig(), RigidInertia(J=1e-4),
-                                    on_step=self.records.append)
-        self._bus = can.Bus(interface="virtual", channel=self.channel)
-        self._stop = threading.Event()
-        ready = threading.Event()
-        self._thread = threading.Thread(target=run_drive, args=(self._bus, self.drive,
-                                                                self._stop, ready), daemon=True)
-        self._thread.start()
-        ready.wait(5)
-
-    def client_bus(self) -> can.BusABC:
-        return can.Bus(interface="virtual", channel=self.channel)
-
-    def close(self) -> None:
-        self._stop.set()
-        self._thread.join(5)
-        self._bus.shutdown()
+from ..virtual_drive import VirtualDrive
 
 
 @pytest.fixture

@@ -1,7 +1,7 @@
 """Daemon start-up in one process, no root: the simulated drive (the example's plant-sim.toml)
 served by a thread on python-can's ``virtual`` bus, the daemon with the example configuration
 on the same channel (the Python cyclic exchange: ``virtual`` has no socket for the C one; no
-SCHED_FIFO, no mlockall). Checked: the drive boots, the threads that ``before_loop`` starts
+SCHED_FIFO, no mlockall; tests/virtual_drive.py). Checked: the drive boots, the threads that ``before_loop`` starts
 exist before the loop thread does (a thread started after the loop's mlockall holds the GIL
 while its stack is populated), the loop ticks and exchanges PDOs with the drive, and a
 ``before_loop`` that fails leaves no loop running."""
@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import threading
 import time
-import uuid
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -19,34 +18,19 @@ import pytest
 
 from servo_rt.daemon.config import example_config_path, load_config
 from servo_rt.daemon.runtime import Daemon
-from servo_rt.drive import DriveConfig, SimulatedDrive
-from servo_rt.drive.process import make_plant, run_drive
+from servo_rt.drive import DriveConfig
+from servo_rt.drive.process import make_plant
+
+from ..virtual_drive import VirtualDrive
 
 PLANT_TOML = example_config_path().with_name("plant-sim.toml")
 
 
-class _Drive:
-    def __init__(self, channel: str) -> None:
-        cfg = DriveConfig.load(PLANT_TOML)
-        self.drive = SimulatedDrive(1, cfg, make_plant(cfg))
-        self.bus = can.Bus(interface="virtual", channel=channel)
-        self.stop = threading.Event()
-        ready = threading.Event()
-        self.thread = threading.Thread(target=run_drive, args=(self.bus, self.drive, self.stop,
-                                                               ready), daemon=True)
-        self.thread.start()
-        assert ready.wait(5)
-
-    def close(self) -> None:
-        self.stop.set()
-        self.thread.join(5)
-        self.bus.shutdown()
-
-
-def _daemon(tmp_path: Path) -> tuple[Daemon, can.BusABC, _Drive]:
-    channel = f"servo-rt-{uuid.uuid4().hex}"
+def _daemon(tmp_path: Path) -> tuple[Daemon, can.BusABC, VirtualDrive]:
+    drive_cfg = DriveConfig.load(PLANT_TOML)
+    drive = VirtualDrive(drive_cfg, plant=make_plant(drive_cfg))
     cfg = load_config(str(example_config_path()))
-    cfg = replace(cfg, bus=replace(cfg.bus, interface="virtual", channel=channel),
+    cfg = replace(cfg, bus=replace(cfg.bus, interface="virtual", channel=drive.channel),
                   loop=replace(cfg.loop, rt_priority=0, mlockall=False, period_s=0.002,
                                exchange="python", overrun="skip", overrun_fault_after=0,
                                feedback_timeout_ticks=1000),
@@ -54,8 +38,7 @@ def _daemon(tmp_path: Path) -> tuple[Daemon, can.BusABC, _Drive]:
                   telemetry=replace(cfg.telemetry, file=""))
     cfg = replace(cfg, axes=tuple(replace(ax, heartbeat_timeout_s=5.0, sync_timeout_s=5.0)
                                   for ax in cfg.axes))
-    drive = _Drive(channel)
-    bus = can.Bus(interface="virtual", channel=channel)
+    bus = drive.client_bus()
     return Daemon(cfg, bus), bus, drive
 
 
