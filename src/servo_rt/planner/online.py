@@ -13,10 +13,11 @@ Case III is not chained. In a run of more than two singular waypoints, a Case II
 that started from the state another Case III computed would feed that state forward again,
 and the recurrence is unstable: the coefficients grew about 3x per waypoint (1e3 after 10
 waypoints of a smooth 20 rad stream, overflow after 600). So when the start state is the end
-of a Case III cubic and P2 and P3 are singular, P2 gets the velocity and acceleration of the
-parabola through the positions of P1, P2, P3 (jerk 0; the PVT baseline's rule for the
-velocity) and the group is Case I. Only positions enter the estimate, so no error is carried
-from group to group; runs of one or two singular waypoints are planned as before.
+of a Case III cubic (or an estimate like this one) and P2 and P3 are singular, P2 gets the
+velocity, acceleration and jerk of the cubic through the positions of the waypoint before
+P1, P1, P2 and P3, and the group is Case I. Only given positions enter the estimate, so no
+error is carried from group to group; runs of one or two singular waypoints are planned as
+before.
 
 The data of at most two waypoints beyond the current start enter any group.  A
 singular waypoint that might still be the end of the stream is held until the
@@ -147,14 +148,12 @@ class OnlinePlanner:
         del self._pending[:steps]
 
     def _estimate(self, p2: Waypoint, p3: Waypoint) -> Waypoint:
-        """P2 with v, a, j of the polynomial through the positions of P0 (if known), P1, P2
-        and P3: a cubic, or the parabola (j = 0) at the start of a stream."""
+        """P2 with v, a, j of the cubic through the positions of P0 (the waypoint before the
+        start), P1, P2 and P3. Only called when the start state is derived, i.e. after a
+        group, so P0 is known."""
+        assert self._back is not None
         T1, T2 = float(self._T), float(p2.T)  # type: ignore[arg-type]
         q1 = self._state[0]
-        if self._back is None:
-            s1, s2 = (p2.q - q1) / T1, (p3.q - p2.q) / T2
-            return replace(p2, v=(T2 * s1 + T1 * s2) / (T1 + T2), a=2.0 * (s2 - s1) / (T1 + T2),
-                           j=0.0)
         q0, T0 = self._back
         # Newton form on the nodes x0 = -(T0 + T1), x1 = -T1, x2 = 0 (P2), x3 = T2
         x0, x1, x3 = -(T0 + T1), -T1, T2
