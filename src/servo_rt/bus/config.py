@@ -62,9 +62,8 @@ class BusConfig:
         bitrate = data.get("bitrate")
         if bitrate is not None and (isinstance(bitrate, bool) or not isinstance(bitrate, int)
                                     or not 1_000 <= bitrate <= 1_000_000):
-                raise InputError(
-                    f"{where}.bitrate: {bitrate!r} must be an integer 1000..1000000 bit/s"
-                )
+            raise InputError(f"{where}.bitrate: {bitrate!r} must be an integer 1000..1000000 "
+                             "bit/s")
         options = data.get("options", {})
         if not isinstance(options, Mapping):
             raise InputError(f"{where}.options: expected a table, got {options!r}")

@@ -61,7 +61,7 @@ from servo_rt.errors import InputError
 from servo_rt.jsonreport import write_json
 
 SOCKET_NAME = "bench-daemon.sock"
-STALL_TIMEOUT_S = 0.25     # s: drive SYNC watchdog and heartbeat timeout while benchmarking
+STALL_TIMEOUT_S = 0.25     # s: the watchdogs while benchmarking (see stall_tolerant)
 
 
 # ================================================================== the daemon (child process)

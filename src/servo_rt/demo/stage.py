@@ -240,7 +240,7 @@ def run_stage(out: Path, interface: str, channel: str, bus: str, *, rt_priority:
                 runs = session.run_moves(SESSION)
                 session.stop()
             except DemoFailure as exc:
-                session.close()
+                session.close()      # the drive and daemon stopped before anything is said
                 if exc.timing is None or attempt == attempts:
                     for note in retried:
                         print(f"servo-rt demo: {note}", file=sys.stderr)
