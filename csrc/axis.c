@@ -39,6 +39,24 @@ int srt_axis_tick(srt_axis *ax, double t, double measured, srt_tick_out *out)
     return st;
 }
 
+int srt_axis_tick_stale(srt_axis *ax, double t, double last_measured, srt_tick_out *out)
+{
+    if (!ax || !out || !isfinite(t) || !isfinite(last_measured)) return SRT_E_ARG;
+    const int st = srt_queue_eval(&ax->queue, t, &out->ref);
+    if (st < 0) return st;
+    const srt_state *r = &out->ref;
+    out->q_cmp = r->q;
+    if (ax->ref_mode == SRT_REF_MOTOR) out->q_cmp += ax->ff.r2 * r->a + ax->ff.r1 * r->v;
+    out->error = out->q_cmp - last_measured;
+    out->tau_ff = ax->ff_enabled ? srt_ff_torque(&ax->ff, r) : 0.0;
+    out->tau = srt_pid_hold(&ax->pid, out->tau_ff, out->tau_p, out->tau_i, out->tau_d);
+    out->saturated = ax->pid.saturated;
+    out->status = st;
+    out->depth = srt_queue_depth(&ax->queue);
+    ++ax->ticks;
+    return st;
+}
+
 int srt_axis_bench(srt_axis *ax, double t0, double dt, uint64_t n, double *ns_per_tick)
 {
     if (!ax || !ns_per_tick || n == 0 || !(dt > 0.0)) return SRT_E_ARG;

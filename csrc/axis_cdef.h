@@ -28,6 +28,10 @@ int srt_axis_init(srt_axis *ax, const srt_pid_params *pid, const srt_ff *ff, int
                   int32_t ref_mode, double t, const srt_state *initial);
 /* One control cycle at time t (s) with the measured position (rad). */
 int srt_axis_tick(srt_axis *ax, double t, double measured, srt_tick_out *out);
+/* A cycle without a fresh measurement: the reference and feed-forward at t as in
+ * srt_axis_tick, the PID held (srt_pid_hold with the P, I, D terms *out holds from the last
+ * tick); `error` is against the last measurement, for information only. */
+int srt_axis_tick_stale(srt_axis *ax, double t, double last_measured, srt_tick_out *out);
 /* Benchmark helper: n ticks at period dt measured inside C (CLOCK_MONOTONIC);
  * the measurement is fed back as the reference position. Writes ns per tick. */
 int srt_axis_bench(srt_axis *ax, double t0, double dt, uint64_t n, double *ns_per_tick);

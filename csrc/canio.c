@@ -9,26 +9,15 @@
 
 #include <linux/can.h>
 
-#include "servo_rt.h"
+#include "canlink.h"
 
 #define NS_PER_S 1000000000LL
-#define SW_FAULT 0x0008u
-#define SW_OE_MASK 0x006Fu      /* CiA 402 statusword pattern of Operation Enabled */
-#define SW_OE_VALUE 0x0027u
 
 #define UDP_RX_BUF 512        /* a python-can FD datagram is < 300 bytes */
 #define SYNC_COB 0x080u
 
 _Static_assert(sizeof(struct can_frame) == 16, "struct can_frame is 16 bytes (CAN_MTU)");
 _Static_assert(sizeof(struct sockaddr_in6) <= 28, "srt_canio.dest holds a sockaddr_in6");
-
-/* One received frame, whatever the transport. */
-typedef struct rx_frame {
-    uint32_t id;            /* 11 or 29 bit */
-    int eff, rtr, err;      /* extended, remote, error frame */
-    uint32_t len;           /* 0..8 */
-    uint8_t data[8];
-} rx_frame;
 
 static uint32_t rd_u32(const uint8_t *p)
 {
@@ -51,38 +40,47 @@ int srt_canio_init(srt_canio *io, int32_t fd, int32_t node_id)
     memset(io, 0, sizeof *io);
     io->fd = fd;
     io->node_id = node_id;
-    io->cw_fault = 0x0006;
-    io->cw_run = 0x000F;
+    io->cw_fault = SRT_CWV_SHUTDOWN;
+    io->cw_run = SRT_CWV_ENABLE_OPERATION;
     io->fb.link_q = NAN;
     io->fb.link_acc = NAN;
     io->ferr_limit = INFINITY;
     return SRT_OK;
 }
 
-int srt_canio_set_udp(srt_canio *io, int32_t family, const uint8_t *addr, uint32_t addr_len,
-                      uint32_t port)
+int srt_link_make_dest(int32_t family, const uint8_t *addr, uint32_t addr_len, uint32_t port,
+                       uint8_t dest[28], uint32_t *dest_len)
 {
-    if (!io || !addr || port == 0 || port > 65535) return SRT_E_ARG;
-    memset(io->dest, 0, sizeof io->dest);
+    if (!addr || !dest || !dest_len || port == 0 || port > 65535) return SRT_E_ARG;
+    memset(dest, 0, 28);
     if (family == 4 && addr_len == 4) {
         struct sockaddr_in a;
         memset(&a, 0, sizeof a);
         a.sin_family = AF_INET;
         a.sin_port = htons((uint16_t)port);
         memcpy(&a.sin_addr, addr, 4);
-        memcpy(io->dest, &a, sizeof a);
-        io->dest_len = (uint32_t)sizeof a;
+        memcpy(dest, &a, sizeof a);
+        *dest_len = (uint32_t)sizeof a;
     } else if (family == 6 && addr_len == 16) {
         struct sockaddr_in6 a;
         memset(&a, 0, sizeof a);
         a.sin6_family = AF_INET6;
         a.sin6_port = htons((uint16_t)port);
         memcpy(&a.sin6_addr, addr, 16);
-        memcpy(io->dest, &a, sizeof a);
-        io->dest_len = (uint32_t)sizeof a;
+        memcpy(dest, &a, sizeof a);
+        *dest_len = (uint32_t)sizeof a;
     } else {
         return SRT_E_ARG;
     }
+    return SRT_OK;
+}
+
+int srt_canio_set_udp(srt_canio *io, int32_t family, const uint8_t *addr, uint32_t addr_len,
+                      uint32_t port)
+{
+    if (!io) return SRT_E_ARG;
+    const int rc = srt_link_make_dest(family, addr, addr_len, port, io->dest, &io->dest_len);
+    if (rc != SRT_OK) return rc;
     io->transport = SRT_CAN_TR_UDPMC;
     return SRT_OK;
 }
@@ -209,13 +207,11 @@ static int nothing_pending(void)
     return errno == EAGAIN || errno == EWOULDBLOCK;
 }
 
-/* One frame from the socket: 1 got one, 0 nothing pending, 2 a record that is not a classic
- * frame (dropped), -1 a receive error (errno set). */
-static int rx_one(srt_canio *io, rx_frame *f)
+int srt_link_rx(const srt_link *l, srt_rx_frame *f)
 {
-    if (io->transport == SRT_CAN_TR_UDPMC) {
+    if (l->transport == SRT_CAN_TR_UDPMC) {
         uint8_t buf[UDP_RX_BUF];
-        const ssize_t n = recv_now(io->fd, buf, sizeof buf, MSG_TRUNC);
+        const ssize_t n = recv_now(l->fd, buf, sizeof buf, MSG_TRUNC);
         if (n < 0) return nothing_pending() ? 0 : -1;
         if (n == 0 || n > (ssize_t)sizeof buf) return 2;   /* empty or truncated datagram */
         srt_udpmc_frame m;
@@ -233,7 +229,7 @@ static int rx_one(srt_canio *io, rx_frame *f)
         struct can_frame cf;
         struct canfd_frame fd;
     } buf;
-    const ssize_t n = recv_now(io->fd, &buf, sizeof buf, 0);
+    const ssize_t n = recv_now(l->fd, &buf, sizeof buf, 0);
     if (n < 0) return nothing_pending() ? 0 : -1;
     if (n == 0) return 0;   /* end of file on a stream/seqpacket stand-in: nothing more */
     if (n != (ssize_t)CAN_MTU || buf.cf.len > 8) return 2;   /* FD frames, odd records */
@@ -247,12 +243,73 @@ static int rx_one(srt_canio *io, rx_frame *f)
     return 1;
 }
 
+/* Send one record or datagram whole without waiting (EINTR retried), to the UDPMC group or
+ * on the socket's own binding (sendto with no address is send). 0, or -1 with errno set. */
+static int send_whole(const srt_link *l, const void *buf, size_t n)
+{
+    const int udp = l->transport == SRT_CAN_TR_UDPMC;
+    const struct sockaddr *to = udp ? (const struct sockaddr *)l->dest : NULL;
+    const socklen_t to_len = udp ? (socklen_t)l->dest_len : 0;
+    for (;;) {
+        const ssize_t w = sendto(l->fd, buf, n, MSG_DONTWAIT | MSG_NOSIGNAL, to, to_len);
+        if (w == (ssize_t)n) return 0;
+        if (w < 0 && errno == EINTR) continue;
+        if (w >= 0) errno = EMSGSIZE;
+        return -1;
+    }
+}
+
+int srt_link_send(const srt_link *l, uint32_t cob, uint32_t len, const uint8_t *data)
+{
+    if (l->transport == SRT_CAN_TR_UDPMC) {
+        uint8_t buf[SRT_UDPMC_MAX_DATAGRAM];
+        const int n = srt_udpmc_encode(cob, 0, data, len, 0.0, buf, (uint32_t)sizeof buf);
+        if (n <= 0) {
+            errno = EINVAL;
+            return -1;
+        }
+        return send_whole(l, buf, (size_t)n);
+    }
+    struct can_frame cf;
+    memset(&cf, 0, sizeof cf);
+    cf.can_id = cob;
+    cf.len = (uint8_t)len;
+    if (len) memcpy(cf.data, data, len);
+    return send_whole(l, &cf, sizeof cf);
+}
+
+int srt_canio_tpdo_index(const srt_canio *io, uint32_t cob)
+{
+    for (uint32_t i = 0; i < io->n_tpdo; ++i)
+        if (io->tpdo[i].cob_id == cob) return (int)i;
+    return -1;
+}
+
+void srt_canio_take(srt_canio *io, uint32_t i, const srt_rx_frame *f, int64_t stamp,
+                    uint32_t *received)
+{
+    if (f->len < io->tpdo[i].size) {
+        ++io->stats.dropped;
+        return;
+    }
+    decode_tpdo(io, &io->tpdo[i], f->data);
+    io->fb.stamp_ns = stamp;
+    *received |= 1u << i;
+    ++io->stats.tpdos;
+}
+
+static srt_link link_of(const srt_canio *io)
+{
+    return (srt_link){io->fd, io->transport, io->dest_len, io->dest};
+}
+
 /* Read every pending frame. Returns 0, or -1 with errno set on a receive error. */
 static int drain(srt_canio *io, uint32_t *received)
 {
+    const srt_link l = link_of(io);
     for (;;) {
-        rx_frame fr;
-        const int got = rx_one(io, &fr);
+        srt_rx_frame fr;
+        const int got = srt_link_rx(&l, &fr);
         if (got < 0) return -1;
         if (got == 0) return 0;
         if (got == 2) {
@@ -265,17 +322,9 @@ static int drain(srt_canio *io, uint32_t *received)
             continue;
         }
         const uint32_t cob = fr.id;
-        uint32_t i = 0;
-        while (i < io->n_tpdo && io->tpdo[i].cob_id != cob) ++i;
-        if (i < io->n_tpdo) {
-            if (fr.len < io->tpdo[i].size) {
-                ++io->stats.dropped;
-            } else {
-                decode_tpdo(io, &io->tpdo[i], fr.data);
-                io->fb.stamp_ns = stamp;
-                *received |= 1u << i;
-                ++io->stats.tpdos;
-            }
+        const int i = srt_canio_tpdo_index(io, cob);
+        if (i >= 0) {
+            srt_canio_take(io, (uint32_t)i, &fr, stamp, received);
             continue;
         }
         if (io->transport == SRT_CAN_TR_UDPMC && (cob == io->rpdo_cob || cob == SYNC_COB)) {
@@ -295,39 +344,84 @@ static int drain(srt_canio *io, uint32_t *received)
     }
 }
 
-/* Send one record or datagram whole without waiting (EINTR retried), to the UDPMC group or
- * on the socket's own binding (sendto with no address is send). 0, or -1 with errno set. */
-static int send_whole(const srt_canio *io, const void *buf, size_t n)
+void srt_canio_step(srt_canio *io, srt_axis *ax, srt_tick_out *tick, double t, int32_t run,
+                    int32_t engaged, uint32_t cw_idle, uint32_t got, srt_can_result *res)
 {
-    const int udp = io->transport == SRT_CAN_TR_UDPMC;
-    const struct sockaddr *to = udp ? (const struct sockaddr *)io->dest : NULL;
-    const socklen_t to_len = udp ? (socklen_t)io->dest_len : 0;
-    for (;;) {
-        const ssize_t w = sendto(io->fd, buf, n, MSG_DONTWAIT | MSG_NOSIGNAL, to, to_len);
-        if (w == (ssize_t)n) return 0;
-        if (w < 0 && errno == EINTR) continue;
-        if (w >= 0) errno = EMSGSIZE;
-        return -1;
-    }
-}
+    ++io->stats.cycles;
+    if (got & 1u) ++io->stats.complete;
+    else ++io->stats.incomplete;
+    res->received = got;
 
-static int send_frame(const srt_canio *io, uint32_t cob, uint32_t len, const uint8_t *data)
-{
-    if (io->transport == SRT_CAN_TR_UDPMC) {
-        uint8_t buf[SRT_UDPMC_MAX_DATAGRAM];
-        const int n = srt_udpmc_encode(cob, 0, data, len, 0.0, buf, (uint32_t)sizeof buf);
-        if (n <= 0) {
-            errno = EINVAL;
-            return -1;
-        }
-        return send_whole(io, buf, (size_t)n);
+    /* the position: a fresh one, else the last one, marked stale (never fed to the PID) */
+    int32_t guard = SRT_CAN_GUARD_NONE;
+    int stale = 0;
+    if (got & 1u) {
+        const double motor = (double)io->fb.position * io->rad_per_count;
+        io->meas = io->link_side ? motor / io->gear_ratio : motor;
+        io->missing = 0;
+        io->feedback_seen = 1;
+        res->fresh = 1;
+    } else if (io->feedback_seen) {
+        stale = 1;
+        ++io->missing;
+        if (io->feedback_timeout && io->missing >= io->feedback_timeout)
+            guard = SRT_CAN_GUARD_FEEDBACK;
     }
-    struct can_frame cf;
-    memset(&cf, 0, sizeof cf);
-    cf.can_id = cob;
-    cf.len = (uint8_t)len;
-    if (len) memcpy(cf.data, data, len);
-    return send_whole(io, &cf, sizeof cf);
+    res->position = io->meas;
+    res->missing = io->missing;
+
+    /* the tick */
+    uint32_t cw = cw_idle;
+    int32_t permille = 0;
+    if (run && guard == SRT_CAN_GUARD_NONE) {
+        const uint32_t sw = io->fb.statusword;
+        if (sw & SRT_SW_FAULT) {
+            guard = SRT_CAN_GUARD_DRIVE_FAULT;
+        } else if (srt_cia402_state(sw) == SRT_DS_OPERATION_ENABLED) {
+            if (!engaged) {
+                const srt_state hold = {.q = io->meas};
+                const int rc = srt_queue_reset(&ax->queue, t, &hold);
+                srt_pid_reset(&ax->pid);
+                memset(tick, 0, sizeof *tick);
+                res->engaged_now = 1;
+                if (rc < 0) res->tick_rc = rc;
+            }
+            int rc = res->tick_rc;
+            if (rc >= 0) {
+                if (stale) {
+                    rc = srt_axis_tick_stale(ax, t, io->meas, tick);
+                    ++io->stats.stale;
+                    res->stale = 1;
+                } else {
+                    rc = srt_axis_tick(ax, t, io->meas, tick);
+                }
+            }
+            res->ticked = 1;
+            res->tick_rc = rc;
+            if (rc < 0) {
+                guard = SRT_CAN_GUARD_TICK;
+            } else {
+                if (!stale && fabs(tick->error) > io->ferr_limit) guard = SRT_CAN_GUARD_FOLLOWING;
+                if (tick->saturated) {
+                    ++io->saturated;
+                    if (io->sat_ticks && io->saturated >= io->sat_ticks && !guard)
+                        guard = SRT_CAN_GUARD_SATURATED;
+                } else {
+                    io->saturated = 0;
+                }
+                if (!guard && srt_canio_permille(io, tick->tau, &permille) < 0)
+                    guard = SRT_CAN_GUARD_NAN;
+                if (!guard) cw = io->cw_run;
+            }
+        }
+    }
+    if (guard != SRT_CAN_GUARD_NONE) {
+        cw = io->cw_fault;
+        permille = 0;
+    }
+    res->guard = guard;
+    res->controlword = cw;
+    res->torque_permille = permille;
 }
 
 int srt_can_cycle(srt_canio *io, srt_axis *ax, srt_tick_out *tick, double t, int32_t run,
@@ -376,78 +470,18 @@ int srt_can_cycle(srt_canio *io, srt_axis *ax, srt_tick_out *tick, double t, int
             if (pfd.revents & (POLLERR | POLLHUP | POLLNVAL)) break;
         }
     }
-    ++io->stats.cycles;
-    if (got & 1u) ++io->stats.complete;
-    else ++io->stats.incomplete;
-    res->received = got;
 
-    /* 2. the position */
-    int32_t guard = SRT_CAN_GUARD_NONE;
-    if (got & 1u) {
-        const double motor = (double)io->fb.position * io->rad_per_count;
-        io->meas = io->link_side ? motor / io->gear_ratio : motor;
-        io->missing = 0;
-        io->feedback_seen = 1;
-        res->fresh = 1;
-    } else if (io->feedback_seen) {
-        /* late: carried forward with the reference velocity (no jump, no derivative kick) */
-        if (tick) io->meas += tick->ref.v * io->period;
-        ++io->missing;
-        if (io->feedback_timeout && io->missing >= io->feedback_timeout)
-            guard = SRT_CAN_GUARD_FEEDBACK;
-    }
-    res->position = io->meas;
-    res->missing = io->missing;
+    /* 2. position, guards, tick */
+    srt_canio_step(io, ax, tick, t, run, engaged, cw_idle, got, res);
 
-    /* 3. the tick */
-    uint32_t cw = cw_idle;
-    int32_t permille = 0;
-    if (run && guard == SRT_CAN_GUARD_NONE) {
-        const uint32_t sw = io->fb.statusword;
-        if (sw & SW_FAULT) {
-            guard = SRT_CAN_GUARD_DRIVE_FAULT;
-        } else if ((sw & SW_OE_MASK) == SW_OE_VALUE) {
-            if (!engaged) {
-                const srt_state hold = {.q = io->meas};
-                const int rc = srt_queue_reset(&ax->queue, t, &hold);
-                srt_pid_reset(&ax->pid);
-                res->engaged_now = 1;
-                if (rc < 0) res->tick_rc = rc;
-            }
-            const int rc = res->tick_rc < 0 ? res->tick_rc : srt_axis_tick(ax, t, io->meas, tick);
-            res->ticked = 1;
-            res->tick_rc = rc;
-            if (rc < 0) {
-                guard = SRT_CAN_GUARD_TICK;
-            } else {
-                if (fabs(tick->error) > io->ferr_limit) guard = SRT_CAN_GUARD_FOLLOWING;
-                if (tick->saturated) {
-                    ++io->saturated;
-                    if (io->sat_ticks && io->saturated >= io->sat_ticks && !guard)
-                        guard = SRT_CAN_GUARD_SATURATED;
-                } else {
-                    io->saturated = 0;
-                }
-                if (!guard && srt_canio_permille(io, tick->tau, &permille) < 0)
-                    guard = SRT_CAN_GUARD_NAN;
-                if (!guard) cw = io->cw_run;
-            }
-        }
-    }
-    if (guard != SRT_CAN_GUARD_NONE) {
-        cw = io->cw_fault;
-        permille = 0;
-    }
-    res->guard = guard;
-
-    /* 4. RPDO1, then SYNC */
-    const int16_t tq = (int16_t)permille;
+    /* 3. RPDO1, then SYNC */
+    const srt_link l = link_of(io);
+    const uint32_t cw = res->controlword;
+    const int16_t tq = (int16_t)res->torque_permille;
     const uint16_t cw16 = (uint16_t)cw;
     const uint8_t rpdo[4] = {(uint8_t)(cw16 & 0xFF), (uint8_t)(cw16 >> 8),
                              (uint8_t)((uint16_t)tq & 0xFF), (uint8_t)((uint16_t)tq >> 8)};
-    res->controlword = cw;
-    res->torque_permille = permille;
-    if (send_frame(io, io->rpdo_cob, 4, rpdo) < 0) {
+    if (srt_link_send(&l, io->rpdo_cob, 4, rpdo) < 0) {
         res->sys_errno = errno;
         res->sys_where = 3;
         return SRT_E_SYS;
@@ -455,7 +489,7 @@ int srt_can_cycle(srt_canio *io, srt_axis *ax, srt_tick_out *tick, double t, int
     res->sent = 1;
     uint8_t counter = 0;
     if (io->sync_overflow >= 2) counter = (uint8_t)(io->sync_index + 1);
-    if (send_frame(io, SYNC_COB, counter ? 1 : 0, &counter) < 0) {
+    if (srt_link_send(&l, SYNC_COB, counter ? 1 : 0, &counter) < 0) {
         res->sys_errno = errno;
         res->sys_where = 4;
         return SRT_E_SYS;

@@ -7,8 +7,10 @@
  *      in yet and wait_ns > 0, ppoll() for it until entry + wait_ns), decodes the TPDOs into
  *      io->fb, copies any other standard data frame (heartbeat, EMCY, SDO, ...) to io->other
  *      for the caller to dispatch after the tick;
- *   2. the measured position (rad, axis side), or the last one carried forward with the
- *      reference velocity when TPDO1 is late (once the first one was seen);
+ *   2. the measured position (rad, axis side) when TPDO1 came; else the tick is STALE: the
+ *      last measurement is kept and marked stale, the PID holds its terms (srt_axis_tick_stale:
+ *      no stale position is fed to it as if it were new), the feed-forward follows the
+ *      reference; feedback_timeout stale ticks in a row trip GUARD_FEEDBACK;
  *   3. if `run` and the drive shows Operation Enabled: srt_axis_tick (at the first such tick
  *      of an engagement, `engaged` == 0, the queue is reset to hold the measured position and
  *      the PID is reset first);
@@ -111,6 +113,7 @@ typedef struct srt_can_stats {
     uint64_t other_lost;    /* non-TPDO frames beyond SRT_CAN_OTHER_CAP in one cycle */
     uint64_t polls;         /* ppoll waits for a late TPDO1 */
     uint64_t own;           /* own RPDO1/SYNC frames looped back to us (UDPMC), dropped */
+    uint64_t stale;         /* ticks run on a stale measurement (the PID held) */
 } srt_can_stats;
 
 typedef struct srt_canio {
@@ -156,7 +159,7 @@ typedef struct srt_canio {
 typedef struct srt_can_result {
     uint32_t received;          /* bitmask of the TPDOs read this cycle (bit i: TPDO i+1) */
     int32_t fresh;              /* TPDO1 (the position) arrived */
-    double position;            /* rad, axis side (measured or carried forward) */
+    double position;            /* rad, axis side (the last measurement; stale if !fresh) */
     int32_t missing;            /* ticks in a row without TPDO1 */
     int32_t ticked;             /* srt_axis_tick ran */
     int32_t tick_rc;            /* its result */
@@ -168,6 +171,8 @@ typedef struct srt_can_result {
     int32_t sent;               /* frames sent (2 when all went out) */
     int32_t sys_errno;          /* errno of a failed recv/send/ppoll (rc SRT_E_SYS), else 0 */
     int32_t sys_where;          /* 1 recv, 2 ppoll, 3 send RPDO1, 4 send SYNC, 5 sleep */
+    int32_t stale;              /* the tick ran on a stale measurement: the PID held */
+    int32_t _pad;
     double t;                   /* control time of the tick (s) */
     int64_t start_ns;           /* CLOCK_MONOTONIC when the exchange began */
     int64_t done_ns;            /* ... and when the SYNC had gone out (0 if it did not) */

@@ -58,6 +58,7 @@ void srt_pid_reset(srt_pid *pid)
     pid->d_filt = 0.0;
     pid->primed = 0;
     pid->saturated = 0;
+    pid->held = 0;
 }
 
 static double clamp(double x, double lim)
@@ -69,7 +70,8 @@ double srt_pid_update(srt_pid *pid, double e, double ff, double *p_term, double 
 {
     const srt_pid_params *p = &pid->p;
     /* derivative of the error, first-order low-pass (backward Euler), no kick on the first call */
-    double de = pid->primed ? (e - pid->e_prev) / p->dt : 0.0;
+    double de = pid->primed ? (e - pid->e_prev) / (p->dt * (double)(1 + pid->held)) : 0.0;
+    pid->held = 0;
     const double alpha = p->dt / (p->d_tau + p->dt);
     pid->d_filt += alpha * (de - pid->d_filt);
     pid->e_prev = e;
@@ -95,5 +97,14 @@ double srt_pid_update(srt_pid *pid, double e, double ff, double *p_term, double 
     if (p_term) *p_term = tp;
     if (i_term) *i_term = integ;
     if (d_term) *d_term = td;
+    return us;
+}
+
+double srt_pid_hold(srt_pid *pid, double ff, double p_term, double i_term, double d_term)
+{
+    const double u = p_term + i_term + d_term + ff;
+    const double us = clamp(u, pid->p.out_limit);
+    pid->saturated = us != u;
+    if (pid->primed) ++pid->held;
     return us;
 }

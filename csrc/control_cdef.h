@@ -42,6 +42,8 @@ typedef struct srt_pid {
     double d_filt;      /* rad/s, filtered error derivative */
     int32_t primed;     /* 0 until the first update */
     int32_t saturated;  /* 1 if the last output was clipped */
+    int32_t held;       /* ticks held since the last update (stale measurements) */
+    int32_t _pad;
 } srt_pid;
 
 int srt_pid_init(srt_pid *pid, const srt_pid_params *p);
@@ -49,3 +51,7 @@ void srt_pid_reset(srt_pid *pid);
 /* One PID step with error e (rad) and feed-forward ff (N*m); returns the saturated
  * command in N*m; the split is written to *p_term, *i_term, *d_term if not NULL. */
 double srt_pid_update(srt_pid *pid, double e, double ff, double *p_term, double *i_term, double *d_term);
+/* A tick without a fresh measurement: the state is kept (no integration, no derivative
+ * update; the next update's derivative spans the held ticks) and the command is the last
+ * P + I + D terms (given) plus this tick's feed-forward, saturated. */
+double srt_pid_hold(srt_pid *pid, double ff, double p_term, double i_term, double d_term);

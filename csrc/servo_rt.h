@@ -7,6 +7,7 @@
 #include <stdint.h>
 
 #include "types_cdef.h"
+#include "cia402_cdef.h"
 #include "segment_cdef.h"
 #include "control_cdef.h"
 #include "axis_cdef.h"
@@ -15,5 +16,6 @@
 #include "sim_cdef.h"
 #include "udpmc_cdef.h"
 #include "canio_cdef.h"
+#include "servo_cdef.h"
 
 #endif

@@ -306,29 +306,37 @@ def test_drive_fault_bit_gives_zero_torque_and_shutdown(pair: Pair) -> None:
     assert pair.sent()[0] == (0x201, bytes.fromhex("06000000"))
 
 
-def test_late_feedback_is_carried_forward_then_zero_torque(pair: Pair) -> None:
+def test_stale_feedback_holds_the_pid_then_zero_torque(pair: Pair) -> None:
+    """A tick without TPDO1 keeps the last measurement (marked stale, never fed to the PID as
+    new): the PID terms of the last fresh tick are held and the feed-forward follows the
+    reference; the feedback timeout then zeroes the torque."""
     ex = exchange(pair, feedback_timeout_ticks=3)
     ax = axis()
     pair.put(0x181, tpdo1(SW_OE, 1000))
     ex.cycle(ax, 0.0, True, False, 0)
     q0 = SCALING.counts_to_motor_rad(1000)
-    # a ramp starting now so that the reference velocity is not zero
+    # a ramp starting now so that the reference moves
     from servo_rt.planner import Waypoint, plan_septic
 
     ax.push(plan_septic([Waypoint(q0, 0, 0, 0, 0.5), Waypoint(q0 + 1.0, 0, 0, 0)], t0=0.0))
-    meas = q0
-    for k in range(1, 4):
-        v = ax.out.ref.v
+    pair.put(0x181, tpdo1(SW_OE, 1000))
+    ex.cycle(ax, PERIOD, True, True, 0)
+    held = (ax.out.tau_p, ax.out.tau_i, ax.out.tau_d)
+    integ = ax.cdata.pid.integ
+    for k in range(2, 5):
         r = ex.cycle(ax, k * PERIOD, True, True, 0)
-        meas += v * PERIOD
-        assert r.fresh == 0 and r.missing == k and r.position == meas
-        if k < 3:
-            assert r.ticked == 1 and r.guard == 0
+        assert r.fresh == 0 and r.missing == k - 1 and r.position == q0
+        if k < 4:
+            assert r.ticked == 1 and r.stale == 1 and r.guard == 0
+            assert (ax.out.tau_p, ax.out.tau_i, ax.out.tau_d) == held
+            assert ax.cdata.pid.integ == integ and ax.cdata.pid.held == k - 1
+            assert ax.out.tau == sum(held) + ax.out.tau_ff
     assert (r.ticked, fastpath.guard_name(r.guard), r.torque_permille, r.controlword) == \
         (0, "feedback-lost", 0, 0x0006)
+    assert ex.stats.stale == 2
     pair.put(0x181, tpdo1(SW_OE, 1001))
-    r = ex.cycle(ax, 4 * PERIOD, True, True, 0)
-    assert r.fresh == 1 and r.missing == 0 and r.guard == 0
+    r = ex.cycle(ax, 5 * PERIOD, True, True, 0)
+    assert r.fresh == 1 and r.missing == 0 and r.guard == 0 and r.stale == 0
 
 
 def test_following_error_guard_zeroes_the_torque_of_that_tick(pair: Pair) -> None:

@@ -1,0 +1,50 @@
+/* servo-rt C core, private: the frame I/O and the per-axis decision step that canio.c (one
+ * drive, one call per tick) and servo.c (the servo thread: N axes on M buses) share, so that
+ * the guards, the scaling and the tick are written once. Not a cffi header. */
+#ifndef SERVO_RT_CANLINK_H
+#define SERVO_RT_CANLINK_H
+
+#include "servo_rt.h"
+
+/* One end of a bus: the fd and how frames are carried on it (SRT_CAN_TR_*). */
+typedef struct srt_link {
+    int32_t fd;
+    int32_t transport;
+    uint32_t dest_len;          /* UDPMC: bytes of the group's address in dest */
+    const uint8_t *dest;        /* UDPMC: struct sockaddr_in / sockaddr_in6 */
+} srt_link;
+
+/* One received frame, whatever the transport. */
+typedef struct srt_rx_frame {
+    uint32_t id;                /* 11 or 29 bit */
+    int32_t eff, rtr, err;      /* extended, remote, error frame */
+    uint32_t len;               /* 0..8 */
+    uint8_t data[8];
+} srt_rx_frame;
+
+/* A sockaddr for a UDP multicast group (family 4 or 6) in dest[28]; SRT_E_ARG if invalid. */
+int srt_link_make_dest(int32_t family, const uint8_t *addr, uint32_t addr_len, uint32_t port,
+                       uint8_t dest[28], uint32_t *dest_len);
+/* One frame without waiting: 1 got one, 0 nothing pending, 2 a record that is not a classic
+ * frame (dropped), -1 a receive error (errno set). */
+int srt_link_rx(const srt_link *l, srt_rx_frame *f);
+/* Send one frame without waiting: 0, or -1 with errno set. */
+int srt_link_send(const srt_link *l, uint32_t cob, uint32_t len, const uint8_t *data);
+
+/* Index of the TPDO of io with this COB-ID, or -1. */
+int srt_canio_tpdo_index(const srt_canio *io, uint32_t cob);
+/* Decode TPDO i of io from a received frame (a frame shorter than the mapping is counted as
+ * dropped and ignored); sets bit i in *received. */
+void srt_canio_take(srt_canio *io, uint32_t i, const srt_rx_frame *f, int64_t stamp,
+                    uint32_t *received);
+
+/* The decisions of one tick for one axis, after its TPDOs were read (bitmask `received`):
+ * the measured position (a fresh one, or the last one kept while it is stale), the feedback
+ * guard, and, when `run` and the drive is in Operation enabled, the engagement and the tick
+ * (srt_axis_tick on a fresh measurement, srt_axis_tick_stale on a stale one: the PID holds),
+ * the guards on its output and the torque per mille. Fills res (received, fresh, position,
+ * missing, ticked, tick_rc, engaged_now, guard, controlword, torque_permille, stale). */
+void srt_canio_step(srt_canio *io, srt_axis *ax, srt_tick_out *tick, double t, int32_t run,
+                    int32_t engaged, uint32_t cw_idle, uint32_t received, srt_can_result *res);
+
+#endif
