@@ -499,6 +499,12 @@ static void record(srt_servo *S, const srt_tick_timing *tm, int64_t sync_ns)
         o->ref_q = A->out.ref.q;
         o->ref_v = A->out.ref.v;
         o->ref_a = A->out.ref.a;
+        o->ref_j = A->out.ref.j;
+        o->ref_s = A->out.ref.s;
+        o->q_cmp = A->out.q_cmp;
+        o->tau_p = A->out.tau_p;
+        o->tau_i = A->out.tau_i;
+        o->tau_d = A->out.tau_d;
         o->meas = A->io->meas;
         o->error = A->out.error;
         o->tau = A->res.ticked && !A->res.guard ? A->out.tau : 0.0;
@@ -601,7 +607,7 @@ int srt_servo_start(srt_servo *S)
     if (S->started) return SRT_E_STATE;
     pthread_attr_t attr;
     pthread_attr_init(&attr);
-    pthread_attr_setstacksize(&attr, 262144);
+    pthread_attr_setstacksize(&attr, 1u << 20);   /* > srt_rt_prefault_stack's 256 KiB buffer */
     if (S->rt_priority > 0) {
         struct sched_param sp = {.sched_priority = S->rt_priority};
         pthread_attr_setinheritsched(&attr, PTHREAD_EXPLICIT_SCHED);

@@ -165,11 +165,13 @@ typedef struct srt_servo_status {
 /* One axis at one tick (the telemetry ring). */
 typedef struct srt_servo_sample {
     uint64_t index;         /* deadline index: t = index * period */
-    double ref_q, ref_v, ref_a;
+    double ref_q, ref_v, ref_a, ref_j, ref_s;
+    double q_cmp;           /* rad, what the PID compared with */
     double meas;            /* rad, last measurement */
     double error;           /* rad */
     double tau;             /* N*m sent */
     double tau_ff;          /* N*m */
+    double tau_p, tau_i, tau_d;   /* N*m */
     double link_q;          /* rad */
     double link_acc;        /* m/s^2 */
     int64_t latency_ns;     /* wake latency of this cycle */
