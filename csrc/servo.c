@@ -26,6 +26,7 @@ int srt_servo_init(srt_servo *S, double period_s, int32_t policy)
     S->cpu = -1;
     const int rc = srt_rtloop_init(&S->loop, (int64_t)llround(period_s * 1e9), policy, 1000);
     if (rc != SRT_OK) return rc;
+    if (srt_hist_init(&S->compute_hist, 10) != SRT_OK) return SRT_E_ARG;
     return srt_hist_init(&S->sync_hist, 1000);
 }
 
@@ -541,6 +542,7 @@ int srt_servo_cycle(srt_servo *S, const srt_tick_timing *tm)
     uint32_t got[SRT_SERVO_MAX_AXES] = {0};
     int32_t bus_err[SRT_SERVO_MAX_BUSES] = {0};
     receive(S, start, got, bus_err);
+    const int64_t c0 = srt_rt_now_ns();
     for (int32_t i = 0; i < S->n_axes; ++i) {
         if (bus_err[S->axis[i].bus]) S->axis[i].pending_fault = SRT_FAULT_SYS;
         step_axis(S, i, t, got[i]);
@@ -559,6 +561,7 @@ int srt_servo_cycle(srt_servo *S, const srt_tick_timing *tm)
             A->res.torque_permille = 0;
         }
     }
+    srt_hist_add(&S->compute_hist, srt_rt_now_ns() - c0);
     for (int32_t b = 0; b < S->n_buses; ++b) send_bus(S, b, 0);
     const int64_t done = srt_rt_now_ns();
     const int64_t sync_ns = done - tm->deadline_ns;
@@ -573,6 +576,7 @@ int srt_servo_cycle(srt_servo *S, const srt_tick_timing *tm)
 static void *servo_main(void *arg)
 {
     srt_servo *S = arg;
+    pthread_setname_np(pthread_self(), "srt-servo");
     if (S->cpu >= 0) {
         cpu_set_t set;
         CPU_ZERO(&set);

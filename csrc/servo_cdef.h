@@ -204,6 +204,8 @@ typedef struct srt_servo {
     int64_t wait_ns;        /* longest wait for a late TPDO1 from the cycle start (0: none) */
     srt_rtloop loop;
     srt_hist sync_hist;     /* SYNC out, ns after the deadline */
+    srt_hist compute_hist;  /* the cycle's computation (commands, decisions of every axis,
+                             * faults), ns: no system call inside */
     srt_servo_bus bus[8];
     srt_servo_axis axis[16];
     srt_servo_cmd cmd[256];

@@ -1,4 +1,4 @@
-"""The C fast path of the cyclic CAN exchange (csrc/canio.c via servo_rt.daemon.fastpath)
+"""The C fast path of the cyclic CAN exchange (csrc/canio.c via servo_rt.daemon.exchange)
 without a CAN socket: an AF_UNIX SOCK_SEQPACKET socketpair carries ``struct can_frame`` records
 (16 bytes: can_id u32, len u8, 3 pad, data[8]), which is all the C cycle sees of a CAN_RAW
 socket (recv/send/ppoll on an fd). Frames are checked against hand-computed bytes; the unit
@@ -22,8 +22,8 @@ from servo_rt.canopen.master import default_plan
 from servo_rt.cia402.units import Scaling
 from servo_rt.core import Axis, ffi, lib
 from servo_rt.core.control import PidParams
-from servo_rt.daemon import fastpath
-from servo_rt.daemon.fastpath import FastExchange, LoopLimits
+from servo_rt.daemon import exchange
+from servo_rt.daemon.exchange import PdoExchange, LoopLimits
 from servo_rt.errors import InputError
 
 from .peer import PeerEnds
@@ -72,9 +72,9 @@ def pair() -> Iterator[Pair]:
 
 
 def exchange(pair: Pair, *, side: str = "motor", sync_overflow: int = 240, sync_index: int = 0,
-             link_every: int = 1, **lim: float) -> FastExchange:
+             link_every: int = 1, **lim: float) -> PdoExchange:
     limits = LoopLimits(period_s=PERIOD, **lim)  # type: ignore[arg-type]
-    return FastExchange(pair.c.fileno(), NODE, default_plan(link_every=link_every), SCALING,
+    return PdoExchange(pair.c.fileno(), NODE, default_plan(link_every=link_every), SCALING,
                         side=side, limits=limits, sync_overflow=sync_overflow,
                         sync_index=sync_index)
 
@@ -302,7 +302,7 @@ def test_drive_fault_bit_gives_zero_torque_and_shutdown(pair: Pair) -> None:
     ex = exchange(pair)
     pair.put(0x181, tpdo1(SW_FAULT, 0))
     r = ex.cycle(axis(), 0.0, True, True, 0x000F)
-    assert (r.ticked, fastpath.guard_name(r.guard), r.controlword) == (0, "drive-fault", 0x0006)
+    assert (r.ticked, exchange.guard_name(r.guard), r.controlword) == (0, "drive-fault", 0x0006)
     assert pair.sent()[0] == (0x201, bytes.fromhex("06000000"))
 
 
@@ -331,7 +331,7 @@ def test_stale_feedback_holds_the_pid_then_zero_torque(pair: Pair) -> None:
             assert (ax.out.tau_p, ax.out.tau_i, ax.out.tau_d) == held
             assert ax.cdata.pid.integ == integ and ax.cdata.pid.held == k - 1
             assert ax.out.tau == sum(held) + ax.out.tau_ff
-    assert (r.ticked, fastpath.guard_name(r.guard), r.torque_permille, r.controlword) == \
+    assert (r.ticked, exchange.guard_name(r.guard), r.torque_permille, r.controlword) == \
         (0, "feedback-lost", 0, 0x0006)
     assert ex.stats.stale == 2
     pair.put(0x181, tpdo1(SW_OE, 1001))
@@ -346,7 +346,7 @@ def test_following_error_guard_zeroes_the_torque_of_that_tick(pair: Pair) -> Non
     ex.cycle(ax, 0.0, True, False, 0)
     pair.put(0x181, tpdo1(SW_OE, 200))          # 0.019 rad away from the held reference
     r = ex.cycle(ax, PERIOD, True, True, 0)
-    assert r.ticked == 1 and fastpath.guard_name(r.guard) == "following-error"
+    assert r.ticked == 1 and exchange.guard_name(r.guard) == "following-error"
     assert (r.torque_permille, r.controlword) == (0, 0x0006) and ax.out.tau != 0
 
 
@@ -359,7 +359,7 @@ def test_saturation_guard_after_n_ticks(pair: Pair) -> None:
     for k in range(1, 5):
         pair.put(0x181, tpdo1(SW_OE, 5000))
         r = ex.cycle(ax, k * PERIOD, True, True, 0)
-        guards.append(fastpath.guard_name(r.guard))
+        guards.append(exchange.guard_name(r.guard))
     assert guards == ["none", "none", "torque-saturated", "torque-saturated"]
 
 
@@ -374,7 +374,7 @@ def test_a_closed_peer_raises_like_python_can(pair: Pair) -> None:
 def test_a_bad_fd_raises() -> None:
     s = socket.socket(socket.AF_UNIX, socket.SOCK_SEQPACKET)
     fd = s.fileno()
-    ex = FastExchange(fd, NODE, default_plan(), SCALING, side="motor",
+    ex = PdoExchange(fd, NODE, default_plan(), SCALING, side="motor",
                       limits=LoopLimits(period_s=PERIOD), sync_overflow=240)
     s.close()
     with pytest.raises(can.CanOperationError, match="receive"):
@@ -387,18 +387,18 @@ def test_bad_configuration_is_refused(pair: Pair) -> None:
     from servo_rt.errors import CoreError
 
     with pytest.raises(InputError, match="CST RPDO1"):
-        FastExchange(pair.c.fileno(), NODE, default_plan(o.Mode.CSP), SCALING, side="motor",
+        PdoExchange(pair.c.fileno(), NODE, default_plan(o.Mode.CSP), SCALING, side="motor",
                      limits=LoopLimits(period_s=PERIOD))
     with pytest.raises(InputError, match="side"):
-        FastExchange(pair.c.fileno(), NODE, default_plan(), SCALING, side="load",
+        PdoExchange(pair.c.fileno(), NODE, default_plan(), SCALING, side="load",
                      limits=LoopLimits(period_s=PERIOD))
     with pytest.raises(CoreError):
-        FastExchange(pair.c.fileno(), NODE, default_plan(), SCALING, side="motor",
+        PdoExchange(pair.c.fileno(), NODE, default_plan(), SCALING, side="motor",
                      limits=LoopLimits(period_s=0.0))
     plan = default_plan()
     too_many = PdoPlan(plan.tpdos * 2, plan.rpdos)               # 6 TPDOs > 4
     with pytest.raises(InputError, match="6 TPDOs"):
-        FastExchange(pair.c.fileno(), NODE, too_many, SCALING, side="motor",
+        PdoExchange(pair.c.fileno(), NODE, too_many, SCALING, side="motor",
                      limits=LoopLimits(period_s=PERIOD))
 
 
@@ -409,23 +409,23 @@ def test_fast_path_only_on_socketcan_or_udp_multicast(monkeypatch: pytest.Monkey
         link = SimpleNamespace(master=SimpleNamespace(bus=bus), axis=SimpleNamespace(mode="cst"),
                                cfg=SimpleNamespace(source="axis.toml",
                                                    loop=SimpleNamespace(exchange="auto")))
-        monkeypatch.delenv(fastpath.ENV, raising=False)
+        monkeypatch.delenv(exchange.ENV, raising=False)
         # the configuration decides unless the environment or the caller says otherwise
-        assert fastpath.wanted(None) is None
-        assert fastpath.wanted(None, "c") is True and fastpath.wanted(None, "python") is False
+        assert exchange.wanted(None) is None
+        assert exchange.wanted(None, "c") is True and exchange.wanted(None, "python") is False
         assert fastpath.attach_fast_path(link, None) is None           # type: ignore[arg-type]
         link.cfg.loop.exchange = "c"
         with pytest.raises(InputError, match="loop.exchange.*required"):
             fastpath.attach_fast_path(link, None)                      # type: ignore[arg-type]
-        monkeypatch.setenv(fastpath.ENV, "auto")
-        assert fastpath.wanted(None, "c") is None
+        monkeypatch.setenv(exchange.ENV, "auto")
+        assert exchange.wanted(None, "c") is None
         assert fastpath.attach_fast_path(link, None) is None           # type: ignore[arg-type]
         with pytest.raises(InputError, match="SocketcanBus"):
             fastpath.attach_fast_path(link, True)                      # type: ignore[arg-type]
-        monkeypatch.setenv(fastpath.ENV, "1")
+        monkeypatch.setenv(exchange.ENV, "1")
         with pytest.raises(InputError, match="required"):
             fastpath.attach_fast_path(link, None)                      # type: ignore[arg-type]
-        monkeypatch.setenv(fastpath.ENV, "0")
-        assert fastpath.wanted(None) is False and fastpath.wanted(True) is True
+        monkeypatch.setenv(exchange.ENV, "0")
+        assert exchange.wanted(None) is False and exchange.wanted(True) is True
     finally:
         bus.shutdown()

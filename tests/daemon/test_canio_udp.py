@@ -23,7 +23,7 @@ from servo_rt.canopen.master import default_plan
 from servo_rt.cia402.units import Scaling
 from servo_rt.core import Axis, lib
 from servo_rt.core.control import PidParams
-from servo_rt.daemon.fastpath import FastExchange, LoopLimits, UdpGroup
+from servo_rt.daemon.exchange import PdoExchange, LoopLimits, UdpGroup
 from servo_rt.daemon.rt import RtLoop
 
 from .peer import PeerEnds
@@ -60,8 +60,8 @@ def udp() -> Iterator[UdpPair]:
     p.close()
 
 
-def exchange(fd: int, group: UdpGroup | None, **lim: float) -> FastExchange:
-    return FastExchange(fd, NODE, default_plan(), SCALING, side="motor",
+def exchange(fd: int, group: UdpGroup | None, **lim: float) -> PdoExchange:
+    return PdoExchange(fd, NODE, default_plan(), SCALING, side="motor",
                         limits=LoopLimits(period_s=PERIOD, **lim),  # type: ignore[arg-type]
                         sync_overflow=240, udp=group)
 

@@ -1,10 +1,11 @@
 """Daemon start-up in one process, no root: the simulated drive (the example's plant-sim.toml)
 served by a thread on python-can's ``virtual`` bus, the daemon with the example configuration
-on the same channel (the Python cyclic exchange: ``virtual`` has no socket for the C one; no
-SCHED_FIFO, no mlockall; tests/virtual_drive.py). Checked: the drive boots, the threads that ``before_loop`` starts
-exist before the loop thread does (a thread started after the loop's mlockall holds the GIL
-while its stack is populated), the loop ticks and exchanges PDOs with the drive, and a
-``before_loop`` that fails leaves no loop running."""
+on the same channel (``virtual`` has no socket: the Python transport carries the frames
+between the bus and the C servo thread; no SCHED_FIFO, no mlockall; tests/virtual_drive.py).
+Checked: the drive boots, the threads that ``before_loop`` starts exist before the servo
+thread does (a thread started after its mlockall populates its whole stack first), the servo
+thread cycles and exchanges PDOs with the drive, a move through the motion API ends at its
+target, and a ``before_loop`` that fails leaves no servo thread running."""
 from __future__ import annotations
 
 import threading
@@ -26,12 +27,12 @@ from ..virtual_drive import VirtualDrive
 PLANT_TOML = example_config_path().with_name("plant-sim.toml")
 
 
-def _daemon(tmp_path: Path) -> tuple[Daemon, can.BusABC, VirtualDrive]:
+def _daemon(tmp_path: Path, period_s: float = 0.002) -> tuple[Daemon, can.BusABC, VirtualDrive]:
     drive_cfg = DriveConfig.load(PLANT_TOML)
     drive = VirtualDrive(drive_cfg, plant=make_plant(drive_cfg))
     cfg = load_config(str(example_config_path()))
     cfg = replace(cfg, bus=replace(cfg.bus, interface="virtual", channel=drive.channel),
-                  loop=replace(cfg.loop, rt_priority=0, mlockall=False, period_s=0.002,
+                  loop=replace(cfg.loop, rt_priority=0, mlockall=False, period_s=period_s,
                                exchange="python", overrun="skip", overrun_fault_after=0,
                                feedback_timeout_ticks=1000),
                   control=replace(cfg.control, socket=str(tmp_path / "ctl.sock")),
@@ -58,14 +59,14 @@ def test_threads_of_before_loop_start_before_the_loop_thread(rig: Daemon) -> Non
                               name="helper")
 
     def before_loop() -> None:
-        seen["loop_at_hook"] = rig.loop
+        seen["running_at_hook"] = rig.servo is not None and rig.servo.running
         seen["drive_booted"] = rig.link.scaling is not None
         helper.start()
 
     rig.start(boot_timeout=5.0, before_loop=before_loop)
-    assert seen == {"loop_at_hook": None, "drive_booted": True}
+    assert seen == {"running_at_hook": False, "drive_booted": True}
     assert helper.is_alive()
-    assert rig.loop is not None and rig.loop.is_alive()
+    assert rig.servo is not None and rig.servo.running
     # the loop exchanges PDOs with the drive: the drive counts the loop's SYNCs and answers
     deadline = time.monotonic() + 10.0
     while rig.sim.stats.syncs < 50 and time.monotonic() < deadline:
@@ -73,6 +74,36 @@ def test_threads_of_before_loop_start_before_the_loop_thread(rig: Daemon) -> Non
     assert rig.sim.stats.syncs >= 50 and rig.sim.stats.tpdo_sent >= 50
     st = rig.status()
     assert st["state"] == "IDLE" and st["loop"]["ticks"] >= 50, st
+    assert "Python transport" in st["loop"]["exchange"]
+
+
+def test_a_move_ends_at_its_target(tmp_path: Path) -> None:
+    """At the example's 0.5 ms: the PID is tuned for it (at 2 ms the loop is unstable)."""
+    from servo_rt.daemon.protocol import Waypoint
+
+    rig, bus, drive = _daemon(tmp_path, period_s=0.0005)
+    try:
+        _move_and_check(rig)
+    finally:
+        rig.shutdown(timeout=2.0)
+        bus.shutdown()
+        drive.close()
+
+
+def _move_and_check(rig: Daemon) -> None:
+    from servo_rt.daemon.protocol import Waypoint
+
+    rig.start(boot_timeout=5.0)
+    rig.enable(None, timeout=5.0)
+    q0 = rig.status()["axes"]["joint1"]["position"]
+    rig.move(None, [Waypoint(q0 + 2.0, 0.5)])
+    deadline = time.monotonic() + 10.0
+    while rig.status()["state"] == "MOVING" and time.monotonic() < deadline:
+        time.sleep(0.01)
+    st = rig.status()
+    assert st["state"] == "ENABLED", st
+    a = st["axes"]["joint1"]
+    assert abs(a["reference"] - (q0 + 2.0)) < 1e-9 and abs(a["position"] - (q0 + 2.0)) < 0.1
 
 
 def test_a_failing_before_loop_leaves_no_loop(rig: Daemon) -> None:
@@ -81,4 +112,4 @@ def test_a_failing_before_loop_leaves_no_loop(rig: Daemon) -> None:
 
     with pytest.raises(OSError, match="address in use"):
         rig.start(boot_timeout=5.0, before_loop=before_loop)
-    assert rig.loop is None
+    assert rig.servo is None or not rig.servo.running

@@ -125,9 +125,9 @@ class Rig:
 
 def _exchange_node(pair: Pair, node: int, **lim: float):
     from servo_rt.canopen.master import default_plan
-    from servo_rt.daemon.fastpath import FastExchange, LoopLimits
+    from servo_rt.daemon.exchange import PdoExchange, LoopLimits
 
-    return FastExchange(pair.c.fileno(), node, default_plan(), SCALING, side="motor",
+    return PdoExchange(pair.c.fileno(), node, default_plan(), SCALING, side="motor",
                         limits=LoopLimits(period_s=PERIOD, **lim),  # type: ignore[arg-type]
                         sync_overflow=240)
 

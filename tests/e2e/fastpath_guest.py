@@ -19,7 +19,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import daemon_helpers
 
-from servo_rt.daemon.fastpath import ENV
+from servo_rt.daemon.exchange import ENV
 
 
 def _sample(out: Path, stop: threading.Event) -> None:

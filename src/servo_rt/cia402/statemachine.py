@@ -8,6 +8,8 @@ from __future__ import annotations
 
 from enum import Enum, IntEnum
 
+from servo_rt.core.ffi import ffi, lib
+
 
 class State(Enum):
     NOT_READY_TO_SWITCH_ON = "not ready to switch on"
@@ -30,53 +32,55 @@ class Command(Enum):
     NONE = "none"                        # a reserved bit pattern: no transition
 
 
+# The bit and command values are the C core's (csrc/cia402_cdef.h): one set for the project.
 class CW(IntEnum):
     """Controlword bits."""
-    SWITCH_ON = 1 << 0
-    ENABLE_VOLTAGE = 1 << 1
-    QUICK_STOP = 1 << 2          # active low
-    ENABLE_OPERATION = 1 << 3
-    FAULT_RESET = 1 << 7
-    HALT = 1 << 8
+    SWITCH_ON = lib.SRT_CW_SWITCH_ON
+    ENABLE_VOLTAGE = lib.SRT_CW_ENABLE_VOLTAGE
+    QUICK_STOP = lib.SRT_CW_QUICK_STOP                # active low
+    ENABLE_OPERATION = lib.SRT_CW_ENABLE_OPERATION
+    FAULT_RESET = lib.SRT_CW_FAULT_RESET
+    HALT = lib.SRT_CW_HALT
 
 
 class SW(IntEnum):
     """Statusword bits."""
-    READY_TO_SWITCH_ON = 1 << 0
-    SWITCHED_ON = 1 << 1
-    OPERATION_ENABLED = 1 << 2
-    FAULT = 1 << 3
-    VOLTAGE_ENABLED = 1 << 4
-    QUICK_STOP = 1 << 5          # active low: 0 = quick stop active
-    SWITCH_ON_DISABLED = 1 << 6
-    WARNING = 1 << 7
-    REMOTE = 1 << 9
-    TARGET_REACHED = 1 << 10
-    INTERNAL_LIMIT = 1 << 11
-    FOLLOWS_COMMAND = 1 << 12    # CSP/CST: drive follows the command value
+    READY_TO_SWITCH_ON = lib.SRT_SW_READY_TO_SWITCH_ON
+    SWITCHED_ON = lib.SRT_SW_SWITCHED_ON
+    OPERATION_ENABLED = lib.SRT_SW_OPERATION_ENABLED
+    FAULT = lib.SRT_SW_FAULT
+    VOLTAGE_ENABLED = lib.SRT_SW_VOLTAGE_ENABLED
+    QUICK_STOP = lib.SRT_SW_QUICK_STOP                # active low: 0 = quick stop active
+    SWITCH_ON_DISABLED = lib.SRT_SW_SWITCH_ON_DISABLED
+    WARNING = lib.SRT_SW_WARNING
+    REMOTE = lib.SRT_SW_REMOTE
+    TARGET_REACHED = lib.SRT_SW_TARGET_REACHED
+    INTERNAL_LIMIT = lib.SRT_SW_INTERNAL_LIMIT
+    FOLLOWS_COMMAND = lib.SRT_SW_FOLLOWS_COMMAND      # CSP/CST: drive follows the command value
 
 
 # Controlword values of the commands (CiA 402-2 table 5; bits 0-3 and 7).
 CONTROLWORD = {
-    Command.SHUTDOWN: 0x0006,
-    Command.SWITCH_ON: 0x0007,
-    Command.ENABLE_OPERATION: 0x000F,
-    Command.DISABLE_VOLTAGE: 0x0000,
-    Command.QUICK_STOP: 0x0002,
-    Command.FAULT_RESET: 0x0080,
+    Command.SHUTDOWN: lib.SRT_CWV_SHUTDOWN,
+    Command.SWITCH_ON: lib.SRT_CWV_SWITCH_ON,
+    Command.ENABLE_OPERATION: lib.SRT_CWV_ENABLE_OPERATION,
+    Command.DISABLE_VOLTAGE: lib.SRT_CWV_DISABLE_VOLTAGE,
+    Command.QUICK_STOP: lib.SRT_CWV_QUICK_STOP,
+    Command.FAULT_RESET: lib.SRT_CWV_FAULT_RESET,
 }
 
-# Statusword patterns: (mask, value) per state (CiA 402-2 table 30).
-_SW_PATTERNS = (
-    (0x4F, 0x00, State.NOT_READY_TO_SWITCH_ON),
-    (0x4F, 0x40, State.SWITCH_ON_DISABLED),
-    (0x6F, 0x21, State.READY_TO_SWITCH_ON),
-    (0x6F, 0x23, State.SWITCHED_ON),
-    (0x6F, 0x27, State.OPERATION_ENABLED),
-    (0x6F, 0x07, State.QUICK_STOP_ACTIVE),
-    (0x4F, 0x0F, State.FAULT_REACTION_ACTIVE),
-    (0x4F, 0x08, State.FAULT),
-)
+# State <-> the C core's SRT_DS_* codes
+_DS_CODE = {
+    State.NOT_READY_TO_SWITCH_ON: lib.SRT_DS_NOT_READY,
+    State.SWITCH_ON_DISABLED: lib.SRT_DS_SWITCH_ON_DISABLED,
+    State.READY_TO_SWITCH_ON: lib.SRT_DS_READY_TO_SWITCH_ON,
+    State.SWITCHED_ON: lib.SRT_DS_SWITCHED_ON,
+    State.OPERATION_ENABLED: lib.SRT_DS_OPERATION_ENABLED,
+    State.QUICK_STOP_ACTIVE: lib.SRT_DS_QUICK_STOP_ACTIVE,
+    State.FAULT_REACTION_ACTIVE: lib.SRT_DS_FAULT_REACTION,
+    State.FAULT: lib.SRT_DS_FAULT,
+}
+_DS_STATE = {code: state for state, code in _DS_CODE.items()}
 
 _SW_VALUE = {
     State.NOT_READY_TO_SWITCH_ON: 0x00,
@@ -96,11 +100,14 @@ def statusword_for(state: State, extra: int = 0) -> int:
 
 
 def state_from_statusword(sw: int) -> State | None:
-    """The state a statusword shows; None for a pattern CiA 402 does not define."""
-    for mask, value, state in _SW_PATTERNS:
-        if sw & mask == value:
-            return state
-    return None
+    """The state a statusword shows; None for a pattern CiA 402 does not define (decoded by
+    the C core, srt_cia402_state, which the servo thread uses)."""
+    return _DS_STATE.get(lib.srt_cia402_state(sw & 0xFFFF))
+
+
+def state_code(state: State | None) -> int:
+    """The C core's SRT_DS_* code of a state (SRT_DS_UNKNOWN for None)."""
+    return lib.SRT_DS_UNKNOWN if state is None else _DS_CODE[state]
 
 
 def decode_command(cw: int, previous_cw: int = 0) -> Command:
@@ -169,27 +176,13 @@ def apply_command(state: State, cmd: Command, quick_stop_stays: bool = False) ->
 
 
 def controlword_for(state: State | None, goal: State, previous_cw: int = 0) -> int:
-    """The controlword that moves a drive in ``state`` one step towards ``goal``.
+    """The controlword that moves a drive in ``state`` one step towards ``goal`` (the C core's
+    walk, srt_cia402_controlword, which the servo thread runs).
 
     Goals: OPERATION_ENABLED, SWITCHED_ON, READY_TO_SWITCH_ON, SWITCH_ON_DISABLED. From
     FAULT it is a fault reset (bit 7 low first if it was high)."""
-    S = State
-    if state in (S.FAULT, S.FAULT_REACTION_ACTIVE):
-        if state == S.FAULT_REACTION_ACTIVE or previous_cw & CW.FAULT_RESET:
-            return 0x0000
-        return CONTROLWORD[Command.FAULT_RESET]
-    if goal == S.SWITCH_ON_DISABLED:
-        return CONTROLWORD[Command.DISABLE_VOLTAGE]
-    if goal == S.READY_TO_SWITCH_ON:
-        return CONTROLWORD[Command.SHUTDOWN]
-    if state in (S.SWITCH_ON_DISABLED, S.NOT_READY_TO_SWITCH_ON, None):
-        return CONTROLWORD[Command.SHUTDOWN]
-    if state == S.QUICK_STOP_ACTIVE:
-        return CONTROLWORD[Command.DISABLE_VOLTAGE]
-    if goal == S.SWITCHED_ON:
-        return CONTROLWORD[Command.SWITCH_ON]
-    if goal == S.OPERATION_ENABLED:
-        if state == S.READY_TO_SWITCH_ON:
-            return CONTROLWORD[Command.SWITCH_ON]
-        return CONTROLWORD[Command.ENABLE_OPERATION]
-    raise ValueError(f"unsupported goal {goal}")
+    out = ffi.new("uint32_t *")
+    if lib.srt_cia402_controlword(state_code(state), state_code(goal), previous_cw & 0xFFFF,
+                                  out) < 0:
+        raise ValueError(f"unsupported goal {goal}")
+    return int(out[0])

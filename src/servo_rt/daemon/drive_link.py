@@ -1,11 +1,13 @@
 """One CiA 402 drive in cyclic synchronous torque (CST), as the daemon's loop sees it.
 
-Set-up (NMT reset, boot-up, SDO configuration, PDO mapping, NMT start) happens before the loop
-starts, with the ``canopen`` library; from then on the loop thread owns the bus and each tick
-is: :meth:`DriveLink.read` (the TPDOs that answered the previous SYNC, no waiting), then
-:meth:`DriveLink.command` (RPDO1: controlword + target torque, then SYNC). The drive applies
-the RPDO at that SYNC, steps, and answers; the next tick reads it: one period of delay.  Units are converted in one
-place, :class:`servo_rt.cia402.units.Scaling`; the axis side (motor or link) comes from the
+Set-up (NMT reset, boot-up, SDO configuration, PDO mapping, NMT start) happens before the servo
+thread starts, with the ``canopen`` library; from then on the servo thread (csrc/servo.c) owns
+the cyclic traffic: :meth:`DriveLink.exchange` gives it the drive's PDO layout, scaling and
+guards as a :class:`~servo_rt.daemon.exchange.PdoExchange`. The drive applies the RPDO at
+the SYNC, steps, and answers; the next cycle reads it: one period of delay. The non-cyclic
+frames the servo thread receives come back through :meth:`DriveLink.dispatch`. Units are
+converted in one place, :class:`servo_rt.cia402.units.Scaling` (mirrored in C by canio.c and
+checked against it by the tests); the axis side (motor or link) comes from the
 configuration.
 """
 from __future__ import annotations
@@ -19,18 +21,21 @@ import can
 from servo_rt.canopen.master import CyclicExchange, Master
 from servo_rt.cia402 import objects as o
 from servo_rt.cia402.drive_control import AxisSetup, Cia402Axis
-from servo_rt.cia402.statemachine import SW, State, controlword_for, state_from_statusword
+from servo_rt.cia402.statemachine import (
+    CONTROLWORD,
+    SW,
+    Command,
+    State,
+    state_from_statusword,
+)
 from servo_rt.cia402.units import Scaling
 from servo_rt.daemon.config import AxisSection, DaemonConfig
-from servo_rt.daemon.fastpath import FastLink, attach_fast_path
+from servo_rt.daemon.exchange import LoopLimits, PdoExchange
 from servo_rt.errors import InputError
 
 log = logging.getLogger("servo_rt.daemon")
 
-CW_SHUTDOWN = 0x0006        # -> ready to switch on: no torque
-CW_ENABLE = 0x000F          # switch on + enable operation
-CW_QUICK_STOP = 0x0002
-CW_FAULT_RESET = 0x0080
+CW_SHUTDOWN = CONTROLWORD[Command.SHUTDOWN]     # -> ready to switch on: no torque
 
 
 @dataclass
@@ -47,8 +52,7 @@ class Sample:
 class DriveLink:
     """The CAN side of one axis: set-up by SDO, then SYNC -> TPDOs -> RPDO each tick."""
 
-    def __init__(self, bus: can.BusABC, cfg: DaemonConfig, axis: AxisSection, *,
-                 fast: bool | None = None) -> None:
+    def __init__(self, bus: can.BusABC, cfg: DaemonConfig, axis: AxisSection) -> None:
         if axis.mode != "cst":
             raise InputError(f"{cfg.source}: axes[{axis.name}].mode: servo-rt run drives "
                              f"'cst' axes (the drive closes its own loop in 'csp'; not wired yet)")
@@ -68,9 +72,6 @@ class DriveLink:
         self.sample = Sample()
         self._emcy: list[str] = []
         self.master.emcy.on_emcy = self._on_emcy
-        # C fast path (servo_rt.daemon.fastpath): None = auto (on for SocketCAN), set in boot()
-        self._fast_wanted = fast
-        self.fastio: FastLink | None = None
 
     # ---- set-up (before the loop) -----------------------------------------------------------
     def boot(self, timeout: float = 6.0) -> Scaling:
@@ -83,15 +84,26 @@ class DriveLink:
         self.cx = m.start_cyclic()
         self.scaling = scaling
         self._emcy.clear()  # what the drive said while booting is not a fault of the loop
-        self.fastio = attach_fast_path(self, self._fast_wanted)  # C fast path (SocketCAN)
         return scaling
 
-    @property
-    def fast(self) -> bool:
-        """True when the loop uses the C fast path (``self.fastio.cycle``) instead of
-        :meth:`read` + :meth:`command`."""
-        return self.fastio is not None
+    def exchange(self, fd: int, udp: object = None) -> PdoExchange:
+        """The drive's cyclic exchange for the servo thread (after :meth:`boot`): its PDO
+        layout, scaling and the loop's guards."""
+        assert self.scaling is not None and self.cx is not None
+        cfg, ax = self.cfg, self.axis
+        period = cfg.loop.period_s
+        limits = LoopLimits(period_s=period, wait_s=cfg.loop.tpdo_wait * period,
+                            feedback_timeout_ticks=cfg.loop.feedback_timeout_ticks,
+                            saturation_ticks=ax.limits.saturation_ticks(period),
+                            following_error_rad=ax.limits.following_error_rad)
+        return PdoExchange(fd, ax.node_id, self.cia.plan, self.scaling, side=ax.side,
+                           limits=limits, sync_overflow=self.setup.sync_overflow,
+                           sync_index=self.cx.sync_index, udp=udp)  # type: ignore[arg-type]
 
+    def dispatch(self, cob: int, data: bytes, stamp_ns: int) -> None:
+        """A non-cyclic frame the servo thread received (SDO, EMCY, heartbeat, boot-up)."""
+        self.master.dispatch(can.Message(timestamp=stamp_ns * 1e-9, arbitration_id=cob,
+                                         is_extended_id=False, dlc=len(data), data=data))
     def _check_scaling(self, s: Scaling) -> None:
         ax, src = self.axis, self.cfg.source
         if ax.encoder.side == "motor" and ax.encoder.counts_per_rev != s.counts_per_rev:
@@ -117,29 +129,7 @@ class DriveLink:
             return self.scaling.torque_to_permille(tau_axis)
         return self.scaling.link_torque_to_permille(tau_axis)
 
-    # ---- per tick (loop thread) -----------------------------------------------------------------
-    def read(self, deadline: float | None = None) -> Sample:
-        """The TPDOs received since the last tick (the answer to the previous SYNC); if the
-        position has not come yet, wait for it until ``deadline`` (time.monotonic s)."""
-        cx = self.cx
-        assert cx is not None
-        got = cx.poll(deadline)
-        fb = cx.feedback
-        s = self.sample
-        s.fresh = bool(got & 1)
-        s.statusword = fb.statusword
-        if s.fresh:
-            s.position = self.position_rad(fb.position)
-        s.link_acc = fb.link_acc
-        s.link_q = fb.link_q
-        return s
-
-    def command(self, controlword: int, tau_axis: float) -> None:
-        """RPDO1 (controlword, target torque), then the SYNC at which the drive applies it."""
-        assert self.cx is not None
-        self.cx.send_rpdo(1, controlword, self.torque_permille(tau_axis))
-        self.cx.sync()
-
+    # ---- state the servo thread reports (statusword from its status block) -------------------
     def drive_state(self) -> State | None:
         return state_from_statusword(self.sample.statusword)
 
@@ -159,10 +149,6 @@ class DriveLink:
 
     def heartbeat_lost(self) -> bool:
         return self.axis.node_id in self.master.check_heartbeat()
-
-    @staticmethod
-    def controlword_towards(statusword: int, goal: State, previous: int) -> int:
-        return controlword_for(state_from_statusword(statusword), goal, previous)
 
     def close(self) -> None:
         """After the loop: leave the drive without torque and stop it (NMT stop)."""

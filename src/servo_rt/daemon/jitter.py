@@ -4,19 +4,20 @@ At one period, in one run, side by side:
 
 * ``bare C``: ``srt_rt_bare_loop``, an empty clock_nanosleep(TIMER_ABSTIME) loop in C (the
   baseline: what this machine gives any periodic thread);
-* ``python``: the daemon's :class:`~servo_rt.daemon.loop.LoopThread` running a
-  :class:`~servo_rt.daemon.loop.ServoCycle` on a loopback exchange (SYNC, TPDO, the C axis
-  tick of servo_rt.core when importable, RPDO frames packed as bytes), other threads idle;
-* ``python + N busy``: the same while N other Python threads stay busy the way the control
-  server and the planner are (JSON decoding and encoding of waypoint messages);
+* ``servo thread``: the daemon's C servo thread (csrc/servo.c) with one axis on a socketpair
+  (every cycle: drain, the axis' decisions, RPDO, SYNC, status and telemetry), other Python
+  threads idle;
+* ``servo thread + N busy``: the same while N Python threads stay busy the way the control
+  server and the planner are (JSON decoding and encoding of waypoint messages) and one of
+  them holds the GIL for 50 ms once a second (a pure-Python loop, switch interval 1 s);
 * ``cyclictest`` (rt-tests), if installed.
 
 The absolute figures on a shared VM vary from run to run; the ratios to the bare loop measured
 in the same run are the result. ``rounds`` > 1 interleaves the scenarios (A B C A B C ...) so
 that a noisy minute hurts them all alike.
 
-Latency of a Python loop is its *start* latency: deadline -> the cycle's first Python line
-(after the GIL came back), not only the C wake-up.
+The servo thread's latency is its wake latency: its cycle is C from the wake-up on (it never
+takes the GIL).
 """
 from __future__ import annotations
 
@@ -38,7 +39,6 @@ from typing import Any, Self
 
 import numpy as np
 
-from servo_rt.daemon.loop import LoopThread, ServoCycle
 from servo_rt.daemon.rt import (
     CpuDmaLatency,
     LatencyStats,
@@ -57,8 +57,8 @@ class ScenarioResult:
     ticks: int
     overruns: int
     missed: int
-    latency: LatencyStats                  # start latency (Python), wake latency (C, cyclictest)
-    wake: LatencyStats | None = None       # C wake-up latency of a Python loop
+    latency: LatencyStats                  # wake latency
+    wake: LatencyStats | None = None       # wake latency of the servo thread (= latency)
     cycle: LatencyStats | None = None      # start-to-start time
     work: LatencyStats | None = None       # cycle work time
     sched: str = ""
@@ -84,85 +84,44 @@ class ScenarioResult:
         return d
 
 
-# ---- the loopback exchange and busy threads --------------------------------------------------
+# ---- busy threads ----------------------------------------------------------------------------
 
-class LoopbackExchange:
-    """Stands in for the CAN layer: packs SYNC / RPDO payloads and decodes a TPDO per SYNC,
-    as the cyclic path will (struct, pre-built buffers), without a bus."""
-
-    _TPDO = struct.Struct("<Hi")      # statusword, position actual (counts)
-    _RPDO = struct.Struct("<Hh")      # controlword, target torque (per mille)
-
-    def __init__(self, n_axes: int = 1, counts_per_rad: float = 16384 / (2 * math.pi)) -> None:
-        self.n = n_axes
-        self.cpr = counts_per_rad
-        self.sync_counter = 0
-        self.tpdo = [bytearray(self._TPDO.pack(0x0237, 0)) for _ in range(n_axes)]
-        self.rpdo = [bytearray(4) for _ in range(n_axes)]
-        self.q = [0.0] * n_axes
-
-    def send_sync(self) -> None:
-        self.sync_counter = self.sync_counter % 240 + 1
-
-    def read_feedback(self, axis: int) -> float | None:
-        _, counts = self._TPDO.unpack_from(self.tpdo[axis])
-        return counts / self.cpr
-
-    def send_command(self, axis: int, value: float) -> None:
-        pm = max(-32768, min(32767, int(value * 1000.0)))
-        self._RPDO.pack_into(self.rpdo[axis], 0, 0x000F, pm)
-        # a trivially stable "plant": the position creeps with the torque
-        self.q[axis] += 1e-6 * value
-        self._TPDO.pack_into(self.tpdo[axis], 0, 0x0237, int(self.q[axis] * self.cpr))
-
-
-class _PyAxis:
-    """A Python stand-in for servo_rt.core.Axis (tick_raw + out) when the core is missing."""
-
-    class _Out:
-        tau = 0.0
-        error = 0.0
-        saturated = 0
-
-    def __init__(self) -> None:
-        self.out = self._Out()
-
-    def tick_raw(self, t: float, measured: float) -> int:
-        e = math.sin(t) * 1e-3 - measured
-        self.out.error = e
-        self.out.tau = 8.0 * e
-        return 0
-
-
-def make_axis() -> tuple[Any, str]:
-    """A real C axis (servo_rt.core.Axis) when importable, else the Python stand-in."""
-    try:
-        from servo_rt.core import Axis, PidParams
-
-        ax = Axis(PidParams(kp=8.0, ki=200.0, kd=0.03, d_tau=0.0005, i_limit=0.5,
-                            out_limit=1.9, dt=0.0005))
-        return ax, "servo_rt.core.Axis (srt_axis_tick)"
-    except Exception as exc:  # noqa: BLE001 - the benchmark runs without the core too
-        return _PyAxis(), f"Python stand-in tick ({type(exc).__name__}: servo_rt.core missing)"
-
-
-def _busy_worker(stop: threading.Event) -> None:
+def _busy_worker(stop: threading.Event, hog: bool = False) -> None:
     msg = json.dumps({"id": 1, "cmd": "append", "waypoints": [
         {"q": 0.1 * i, "v": None, "a": None, "j": None, "T": 0.05} for i in range(10)]})
+    next_hog = time.monotonic() + 1.0
     while not stop.is_set():
+        if hog and time.monotonic() >= next_hog:
+            gil_hog(0.05)
+            next_hog += 1.0
         req = json.loads(msg)
         for wp in req["waypoints"]:
             float(wp["q"]) + float(wp["T"])
         json.dumps({"id": req["id"], "ok": True, "result": {"queued": len(req["waypoints"])}})
 
 
-class BusyThreads:
-    """N Python threads busy like a control server and a planner, until the block ends."""
+def gil_hog(seconds: float) -> None:
+    """Hold the GIL for ``seconds``: a pure-Python busy loop with a 1 s switch interval, so
+    that no other Python thread runs meanwhile (what a long json.loads or a numpy call under
+    the GIL does to a Python loop)."""
+    old = sys.getswitchinterval()
+    sys.setswitchinterval(1.0)
+    try:
+        t_end = time.perf_counter() + seconds
+        while time.perf_counter() < t_end:
+            pass
+    finally:
+        sys.setswitchinterval(old)
 
-    def __init__(self, n: int) -> None:
+
+class BusyThreads:
+    """N Python threads busy like a control server and a planner, until the block ends; with
+    ``hog`` the first of them also holds the GIL for 50 ms once a second."""
+
+    def __init__(self, n: int, hog: bool = False) -> None:
         self.n = n
         self._stop = threading.Event()
-        self._threads = [threading.Thread(target=_busy_worker, args=(self._stop,),
+        self._threads = [threading.Thread(target=_busy_worker, args=(self._stop, hog and i == 0),
                                           name=f"busy-{i}", daemon=True) for i in range(n)]
 
     def __enter__(self) -> Self:
@@ -199,42 +158,71 @@ def run_bare(period_s: float, n: int, rt: RtSettings, policy: str = "skip") -> S
                           samples_ns=loop.samples("wake"), cycle_samples_ns=loop.samples("cycle"))
 
 
-def run_python(period_s: float, n: int, rt: RtSettings, *, busy: int = 0,
-               switch_interval_s: float = 2e-5, policy: str = "skip",
-               cycle_factory: Callable[[], tuple[Callable[[int, float], None], str]] | None = None,
-               ) -> ScenarioResult:
-    """The daemon's loop thread for n ticks, with ``busy`` busy Python threads beside it."""
-    if cycle_factory is None:
-        def cycle_factory() -> tuple[Callable[[int, float], None], str]:
-            ax, what = make_axis()
-            return ServoCycle(LoopbackExchange(1), [ax], feedback_timeout_ticks=1 << 30), what
-    cycle, what = cycle_factory()
-    sched: list[str] = []
+def run_servo(period_s: float, n: int, rt: RtSettings, *, busy: int = 0, axes: int = 1,
+              policy: str = "skip") -> ScenarioResult:
+    """The C servo thread for n cycles with ``axes`` axes on one socketpair (nothing answers:
+    the axes stay off, every cycle still drains, decides, sends RPDOs and SYNC, publishes
+    status and telemetry), with ``busy`` busy Python threads (one of them a GIL hog)."""
+    import socket
 
-    def probe(k: int, t: float) -> None:  # the first tick notes the thread's scheduling
-        if not sched:
-            pol, prio = thread_sched()
-            sched.append(f"{pol} {prio}")
-        cycle(k, t)
+    from servo_rt.canopen.master import default_plan
+    from servo_rt.cia402.units import Scaling
+    from servo_rt.core import Axis, PidParams
+    from servo_rt.daemon.exchange import LoopLimits, PdoExchange
+    from servo_rt.daemon.servo import ServoSettings, ServoThread
 
-    lt = LoopThread(probe, period_s=period_s, overrun=policy, rt=rt, record=n, max_ticks=n,
-                    switch_interval_s=switch_interval_s)
-    with BusyThreads(busy):
-        lt.start()
-        lt.join()
-    if lt.error is not None:
-        raise RuntimeError(f"loop thread failed: {lt.error!r}") from lt.error
-    L = lt.rtloop
-    name = "python" if busy == 0 else f"python + {busy} busy"
-    sw = f"switch interval {switch_interval_s * 1e6:g} us" if switch_interval_s else \
-        f"switch interval {sys.getswitchinterval() * 1e6:g} us (Python's)"
-    return ScenarioResult(name, L.period_s, L.ticks, L.overruns, L.missed,
-                          LatencyStats.from_samples(L.samples("start")),
-                          wake=LatencyStats.from_samples(L.samples("wake")),
-                          cycle=LatencyStats.from_samples(L.samples("cycle")),
-                          work=LatencyStats.from_samples(L.samples("work")),
-                          sched=sched[0] if sched else "", warnings=lt.warnings,
-                          samples_ns=L.samples("start"), note=f"{what}; {sw}")
+    c_end, peer = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+    peer.settimeout(0.05)
+    stop = threading.Event()
+
+    def drain() -> None:        # the other end of the "bus": frames read and dropped
+        while not stop.is_set():
+            try:
+                peer.recv(64)
+            except (TimeoutError, OSError):
+                continue
+
+    servo = ServoThread(ServoSettings(period_s=period_s, overrun=policy,
+                                      rt_priority=rt.priority, cpu=rt.cpu,
+                                      mlockall=rt.mlockall, record=n + 16))
+    keep = []
+    b = servo.add_bus(c_end.fileno(), sync_overflow=240)
+    for i in range(axes):
+        ex = PdoExchange(c_end.fileno(), i + 1, default_plan(), Scaling(65536, 80.0, 0.3),
+                         side="motor", limits=LoopLimits(period_s=period_s))
+        ax = Axis(PidParams(kp=8.0, ki=200.0, kd=0.03, d_tau=0.0005, i_limit=0.5,
+                            out_limit=1.9, dt=period_s))
+        servo.add_axis(ex.io, ax.cdata, b)
+        keep += [ex, ax]
+    reader = threading.Thread(target=drain, name="bus-drain", daemon=True)
+    reader.start()
+    try:
+        with BusyThreads(busy, hog=busy > 0):
+            servo.start()
+            while int(servo.cdata.loop.ticks) < n and (servo.running or
+                                                       int(servo.cdata.loop.ticks) == 0):
+                time.sleep(0.01)
+            servo.stop()
+    finally:
+        stop.set()
+        reader.join(1.0)
+        c_end.close()
+        peer.close()
+    L = servo.cdata.loop
+    wake = servo.samples_in_order("wake")
+    name = "servo thread" if busy == 0 else f"servo thread + {busy} busy"
+    sched = f"SCHED_FIFO {rt.priority}" if rt.priority and not servo.warnings() else \
+        "SCHED_OTHER"
+    return ScenarioResult(name, period_s, int(L.ticks), int(L.overruns), int(L.missed),
+                          LatencyStats.from_samples(wake),
+                          wake=LatencyStats.from_samples(wake),
+                          cycle=LatencyStats.from_samples(servo.samples_in_order("cycle")[1:]),
+                          work=LatencyStats.from_samples(servo.samples_in_order("work")),
+                          sched=sched, warnings=servo.warnings(), samples_ns=wake,
+                          note=f"{axes} axis, C cycle; SYNC out p99 "
+                               f"{servo.latency('sync').p99_us:.0f} us, compute p50 "
+                               f"{servo.latency('compute').p50_us:.2f} us"
+                               + (", 50 ms GIL hog once a second" if busy else ""))
 
 
 def _load_hil_cyclictest() -> Any | None:
@@ -372,7 +360,7 @@ class BenchReport:
     def table(self) -> str:
         lines = [(f"loop jitter at {self.period_s * 1e6:g} us period ({1 / self.period_s:g} Hz), "
                   f"{self.duration_s:g} s per scenario, latency in us "
-                  "(python: deadline -> cycle start, GIL included)"),
+                  "(wake latency: deadline -> the thread runs)"),
                  (f"{'scenario':<22}{'sched':<15}{'ticks':>8}{'p50':>9}{'p99':>9}{'p99.9':>9}"
                   f"{'max':>10}{'overruns':>10}{'missed':>8}")]
         for r in self.results:
@@ -386,14 +374,10 @@ class BenchReport:
         for name, rr in self.ratios().items():
             lines.append(f"  {name:<20} p50 {rr['p50']:.2f}x  p99 {rr['p99']:.2f}x  "
                          f"p99.9 {rr['p99.9']:.2f}x  max {rr['max']:.2f}x")
-        py = [r for r in self.results if r.wake is not None]
-        if py:
-            lines.append("python loops, C wake-up latency vs start latency (p99 us) and work:")
-            for r in py:
-                assert r.wake is not None
-                work = f", work p50 {r.work.p50_us:.0f} p99 {r.work.p99_us:.0f}" if r.work else ""
-                lines.append(f"  {r.name:<20} wake {r.wake.p99_us:.0f} -> start "
-                             f"{r.latency.p99_us:.0f}{work}")
+        for r in self.results:
+            if r.work is not None:
+                lines.append(f"  {r.name:<20} work p50 {r.work.p50_us:.0f} p99 "
+                             f"{r.work.p99_us:.0f} us; {r.note}")
         for r in self.results:
             for w in r.warnings:
                 lines.append(f"warning ({r.name}): {w}")
@@ -457,20 +441,21 @@ def machine_info() -> dict[str, Any]:
 
 def run_benchmark(period_s: float = 0.0005, duration_s: float = 10.0, *, busy: int = 1,
                   priority: int = 80, cpu: int = -1, mlock: bool = True, rounds: int = 1,
-                  switch_interval_s: float = 2e-5, cyclictest: bool = True,
+                  cyclictest: bool = True,
                   dma_latency: bool = True,
                   progress: Callable[[str], None] | None = None) -> BenchReport:
     """All scenarios at one period, ``rounds`` interleaved rounds of ``duration_s/rounds``."""
     n = max(1, round(duration_s / period_s / max(1, rounds)))
     rt = RtSettings(priority=priority, cpu=cpu, mlockall=mlock)
-    names: list[str] = ["bare C", "python"] + ([f"python + {busy} busy"] if busy else []) + \
+    names: list[str] = ["bare C", "servo thread"] + \
+        ([f"servo thread + {busy} busy"] if busy else []) + \
         (["cyclictest"] if cyclictest else [])
     parts: dict[str, list[ScenarioResult]] = {k: [] for k in names}
     say = progress or (lambda s: None)
     # as cyclictest does for itself: no deep C-states during the loops (released at the end)
     dma = CpuDmaLatency(0) if dma_latency else None
     try:
-        _rounds(names, parts, rounds, n, period_s, rt, busy, priority, switch_interval_s, say)
+        _rounds(names, parts, rounds, n, period_s, rt, busy, priority, say)
     finally:
         if dma is not None:
             dma.close()
@@ -490,23 +475,20 @@ def run_benchmark(period_s: float = 0.0005, duration_s: float = 10.0, *, busy: i
 
 
 def _rounds(names: list[str], parts: dict[str, list[ScenarioResult]], rounds: int, n: int,
-            period_s: float, rt: RtSettings, busy: int, priority: int, switch_interval_s: float,
-            say: Callable[[str], None]) -> None:
+            period_s: float, rt: RtSettings, busy: int, priority: int, say: Callable[[str], None]) -> None:
     for rnd in range(max(1, rounds)):
         for name in names:
             say(f"round {rnd + 1}/{rounds}: {name} ({n} ticks)")
             if name == "bare C":
                 parts[name].append(run_bare(period_s, n, rt))
-            elif name == "python":
-                parts[name].append(run_python(period_s, n, rt, busy=0,
-                                              switch_interval_s=switch_interval_s))
+            elif name == "servo thread":
+                parts[name].append(run_servo(period_s, n, rt, busy=0))
             elif name == "cyclictest":
                 r = run_cyclictest(period_s, n, priority)
                 if r is not None:
                     parts[name].append(r)
             else:
-                parts[name].append(run_python(period_s, n, rt, busy=busy,
-                                              switch_interval_s=switch_interval_s))
+                parts[name].append(run_servo(period_s, n, rt, busy=busy))
 
 
 def _merge_ct(parts: Sequence[ScenarioResult]) -> ScenarioResult:

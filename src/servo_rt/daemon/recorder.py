@@ -1,6 +1,7 @@
 """Telemetry recording: every tick (or every n-th) into preallocated blocks, saved on exit.
 
-The loop thread only writes into a numpy block; a new block (``np.empty``, no zeroing) is
+The daemon's mainline thread copies the servo thread's telemetry samples (one per axis and
+cycle, servo_rt.daemon.servo) into numpy blocks; a new block (``np.empty``, no zeroing) is
 taken every ``BLOCK`` rows. ``save()`` writes ``.npz`` (numpy arrays, one per field) or
 ``.csv`` (header = field names). Units: s, rad (axis side), N*m, m/s^2.
 """
@@ -43,18 +44,33 @@ class Recorder:
         self.blocks: list[np.ndarray] = [np.empty(BLOCK, DTYPE)]
         self.n = 0  # rows in the last block
 
-    def push(self, k: int, t: float, out: Any, q: float, tau: float, link_acc: float,
-             link_q: float, state: State, fresh: bool, latency_ns: int = 0) -> None:
-        if k % self.decimation:
-            return
-        if self.n == BLOCK:
-            self.blocks.append(np.empty(BLOCK, DTYPE))
-            self.n = 0
-        r = out.ref
-        self.blocks[-1][self.n] = (k, t, r.q, r.v, r.a, r.j, r.s, out.q_cmp, q, out.error, tau,
-                                   out.tau_ff, out.tau_p, out.tau_i, out.tau_d, link_acc, link_q,
-                                   out.status, STATE_CODES[state], fresh, latency_ns * 1e-3)
-        self.n += 1
+    def push_samples(self, s: np.ndarray, t: np.ndarray, state: State) -> None:
+        """Rows from the servo thread's samples (``ServoThread.samples()``, one axis) with
+        their control times ``t`` (s); the daemon's state at the time they were read."""
+        keep = s["index"] % self.decimation == 0
+        s, t = s[keep], t[keep]
+        code = STATE_CODES[state]
+        while len(s):
+            if self.n == BLOCK:
+                self.blocks.append(np.empty(BLOCK, DTYPE))
+                self.n = 0
+            m = min(len(s), BLOCK - self.n)
+            b = self.blocks[-1][self.n:self.n + m]
+            part = s[:m]
+            b["k"] = part["index"]
+            b["t"] = t[:m]
+            for dst, src in (("q_ref", "ref_q"), ("v_ref", "ref_v"), ("a_ref", "ref_a"),
+                             ("j_ref", "ref_j"), ("s_ref", "ref_s"), ("q_cmp", "q_cmp"),
+                             ("q", "meas"), ("error", "error"), ("tau", "tau"),
+                             ("tau_ff", "tau_ff"), ("tau_p", "tau_p"), ("tau_i", "tau_i"),
+                             ("tau_d", "tau_d"), ("link_acc", "link_acc"),
+                             ("link_q", "link_q"), ("status", "tick_status"),
+                             ("fresh", "fresh")):
+                b[dst] = part[src]
+            b["state"] = code
+            b["latency_us"] = part["latency_ns"] * 1e-3
+            self.n += m
+            s, t = s[m:], t[m:]
 
     def data(self) -> np.ndarray:
         parts = self.blocks[:-1] + [self.blocks[-1][: self.n]]

@@ -8,7 +8,7 @@ seqlock status block), :meth:`samples` (the telemetry ring) and :meth:`frames` (
 non-cyclic frames: SDO replies, EMCY, heartbeat, boot-up). The segment queue of each axis is
 pushed by the caller's control thread (``servo_rt.core.Axis.push``).
 
-The srt_canio of each axis and its srt_axis are the caller's (``FastExchange.io``,
+The srt_canio of each axis and its srt_axis are the caller's (``PdoExchange.io``,
 ``Axis.cdata``); this object keeps references so that they outlive the thread.
 """
 from __future__ import annotations
@@ -116,10 +116,19 @@ class ServoThread:
         check("srt_servo_set_rt", lib.srt_servo_set_rt(
             self._c, int(s.rt_priority), int(s.cpu), 1 if s.mlockall else 0,
             int(s.overrun_fault_after), round(s.tpdo_wait_s * 1e9)))
-        self.sync_samples = np.zeros(int(s.record), np.int64)
+        # per-cycle samples (benchmarks): the loop's wake/start/cycle/work and the SYNC out,
+        # ns, in rings of `record` entries (RtLoop.samples / ring_in_order give tick order)
+        self.buffers = {name: np.zeros(int(s.record), np.int64)
+                        for name in ("wake", "start", "cycle", "work", "sync_out")}
         if s.record:
-            check("srt_servo_set_buffers", lib.srt_servo_set_buffers(
-                self._c, ffi.cast("int64_t *", ffi.from_buffer(self.sync_samples)), s.record))
+            def ptr(name: str) -> Any:
+                return ffi.cast("int64_t *", ffi.from_buffer(self.buffers[name]))
+
+            check("srt_rtloop_set_buffers", lib.srt_rtloop_set_buffers(
+                ffi.addressof(self._c, "loop"), ptr("wake"), ptr("start"), ptr("cycle"),
+                ptr("work"), s.record))
+            check("srt_servo_set_buffers", lib.srt_servo_set_buffers(self._c, ptr("sync_out"),
+                                                                     s.record))
         self._keep: list[Any] = []
         self._gen = 0
         self._post_lock = threading.Lock()
@@ -236,10 +245,13 @@ class ServoThread:
 
     # ---- statistics (any thread; the histograms are read while C writes them) -------------
     def latency(self, name: str) -> LatencyStats:
-        """'wake', 'cycle', 'work' of the thread's loop, or 'sync' (SYNC out after the
-        deadline), from the histograms (every cycle since start)."""
+        """'wake', 'cycle', 'work' of the thread's loop, 'sync' (SYNC out after the
+        deadline) or 'compute' (the cycle's computation, no system call), from the
+        histograms (every cycle since start)."""
         if name == "sync":
             return LatencyStats.from_hist(ffi.addressof(self._c, "sync_hist"))
+        if name == "compute":
+            return LatencyStats.from_hist(ffi.addressof(self._c, "compute_hist"))
         if name not in ("wake", "cycle", "work", "start"):
             raise KeyError(name)
         return LatencyStats.from_hist(ffi.addressof(self._c.loop, name))
@@ -259,7 +271,18 @@ class ServoThread:
                 "wake_latency_us": r(self.latency("wake")),
                 "start_latency_us": r(self.latency("wake")),
                 "sync_out_us": r(self.latency("sync")),
-                "cycle_us": r(self.latency("cycle"))}
+                "cycle_us": r(self.latency("cycle")),
+                "work_us": r(self.latency("work")),
+                "compute_us": r(self.latency("compute"))}
+
+    def samples_in_order(self, name: str) -> np.ndarray:
+        """The recorded per-cycle samples of one quantity, in cycle order (the last
+        ``record`` cycles); 'sync_out' and the loop's 'wake', 'start', 'cycle', 'work'."""
+        from servo_rt.daemon.rt import ring_in_order
+
+        n = int(self._c.cycles) if name == "sync_out" else int(self._c.loop.ticks)
+        return ring_in_order(self.buffers[name], n) if self.settings.record else \
+            np.zeros(0, np.int64)
 
 
 def mode_name(code: int) -> str:

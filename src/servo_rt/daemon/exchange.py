@@ -1,35 +1,15 @@
-"""The C fast path of the cyclic CAN exchange (csrc/canio.c).
+"""One axis' cyclic CANopen exchange as the C core sees it (csrc/canio.c, canio_cdef.h).
 
-On a python-can ``socketcan`` bus the loop's tick -- wait for the deadline, read the TPDOs
-answering the previous SYNC, the C axis tick, RPDO1 (controlword + target torque), SYNC -- is
-ONE C call (``srt_can_wait_cycle``) on the raw socket python-can opened
-(``bus.socket.fileno()``), instead of a C wait plus ~13-15 Python-level I/O calls (select +
-recv per frame, sends), each of which released the GIL and let other threads in
-(docs/benchmarks.md, ``servo-rt bench daemon``). The frames go out right after the wake-up,
-whoever holds the GIL then. Python does the bookkeeping (state machine, guards, telemetry)
-after the frames are out and prepares the next tick's inputs; frames that are not TPDOs
-(heartbeat, EMCY, SDO) come back in a small fixed buffer and are dispatched to the
-:class:`~servo_rt.canopen.master.Master` as on the Python path.
+:class:`PdoExchange` owns the ``srt_canio`` of one drive: its TPDO layout (which objects,
+which types, which feedback fields), the RPDO1 COB-ID, the scaling (counts <-> rad, N*m <->
+per mille of the rated torque, motor or link side) and the guards (feedback timeout,
+following error, saturation). The servo thread (csrc/servo.c, :mod:`servo_rt.daemon.servo`)
+runs it for every axis of every bus; ``srt_can_cycle`` runs it for one axis in one call
+(tests, tools). It is built from plain values: a PDO plan, a Scaling and limits.
 
-python-can's ``udp_multicast`` bus (the virtual CAN of machines without kernel CAN, used in a
-private network namespace) works the same way on its UDP socket: csrc/udpmc.c reads and
-writes python-can's msgpack datagrams, and our own RPDO1/SYNC, which multicast loops back,
-are dropped in C.
-
-What differs from the Python path (:meth:`DriveLink.read` + :meth:`DriveLink.command`):
-
-* the inputs of a tick (run or not, the controlword on the way to a state) are prepared at
-  the end of the previous tick, from its statusword; a request from the control socket
-  takes effect one tick later, the walk to Operation enabled takes a few ticks more;
-* guards that zero the torque in the tick they trip are evaluated in C with the same limits
-  (feedback lost, drive fault bit, tick error, following error, saturation, non-finite torque);
-  EMCY and heartbeat loss (checked by Python every 8 ticks) zero it from the next tick;
-* a non-finite torque is sent as zero with a fault instead of raising.
-
-``[loop] exchange`` chooses: ``"auto"`` (the default) uses the fast path whenever the bus is
-python-can's SocketcanBus bound to one interface or its UdpMulticastBus and the axis is CST;
-``"c"`` requires it (the daemon refuses to start without it), ``"python"`` keeps the Python
-exchange. ``SERVO_RT_CAN_FAST`` (``1``, ``0``, ``auto``) overrides the file.
+:func:`bus_socket` finds the file descriptor of python-can's SocketcanBus (bound to one
+interface) or UdpMulticastBus, on which the C cycle reads and writes frames directly; for any
+other python-can interface :mod:`servo_rt.daemon.transport` bridges it to a socketpair.
 """
 from __future__ import annotations
 
@@ -53,7 +33,6 @@ from servo_rt.errors import InputError
 
 if TYPE_CHECKING:
     from servo_rt.core import Axis
-    from servo_rt.daemon.drive_link import DriveLink
 
 log = logging.getLogger("servo_rt.daemon")
 
@@ -93,7 +72,7 @@ class LoopLimits:
     following_error_rad: float = math.inf
 
 
-class FastExchange:
+class PdoExchange:
     """One drive's cyclic exchange in C on a socket fd carrying ``struct can_frame`` records.
 
     Owns a C ``srt_canio``; :meth:`cycle` is the one call per tick. The fd stays the caller's
@@ -256,9 +235,10 @@ def socketcan_fd(bus: object) -> tuple[int | None, str]:
 
 
 def wanted(fast: bool | None, configured: str = "auto") -> bool | None:
-    """True: required, False: off, None: on where possible. The caller's choice, else
-    $SERVO_RT_CAN_FAST ('0': off, '1': required, 'auto'), else the configuration's
-    ``[loop] exchange`` ('c': required, 'python': off, 'auto')."""
+    """Whether the servo thread must use the bus's own socket: True required (``[loop]
+    exchange = "c"``), False never (``"python"``: the Python transport bridges the bus even
+    when it has a socket), None where possible (``"auto"``). The caller's choice, else
+    $SERVO_RT_CAN_FAST ('1', '0', 'auto'), else the configuration."""
     if fast is not None:
         return fast
     v = os.environ.get(ENV, "").strip().lower()
@@ -271,96 +251,9 @@ def wanted(fast: bool | None, configured: str = "auto") -> bool | None:
     return {"c": True, "python": False}.get(configured)
 
 
-def attach_fast_path(link: DriveLink, fast: bool | None) -> FastLink | None:
-    """After boot: the fast path for ``link`` if wanted and possible (None otherwise). With
-    fast=True, a reason it is not possible raises InputError."""
-    want = wanted(fast, link.cfg.loop.exchange)
-    if want is False:
-        return None
-    fd, udp, why = bus_socket(link.master.bus)
-    if fd is not None and link.axis.mode != "cst":
-        fd, why = None, f"axis mode {link.axis.mode!r} (the fast path drives CST)"
-    if fd is None:
-        if want:
-            raise InputError(f"{link.cfg.source}: loop.exchange: the C cyclic exchange was "
-                             f"required ('c', or {ENV}=1) but {why}")
-        log.info("CAN fast path off: %s", why)
-        return None
-    assert link.cx is not None and link.scaling is not None
-    cfg, ax = link.cfg, link.axis
-    period = cfg.loop.period_s
-    limits = LoopLimits(period_s=period, wait_s=cfg.loop.tpdo_wait * period,
-                        feedback_timeout_ticks=cfg.loop.feedback_timeout_ticks,
-                        saturation_ticks=ax.limits.saturation_ticks(period),
-                        following_error_rad=ax.limits.following_error_rad)
-    ex = FastExchange(fd, ax.node_id, link.cia.plan, link.scaling, side=ax.side, limits=limits,
-                      sync_overflow=link.setup.sync_overflow, sync_index=link.cx.sync_index,
-                      udp=udp)
-    log.info("CAN fast path on: the cyclic exchange runs in C on the %s socket (fd %d, "
-             "node %d)", "udp_multicast" if udp else "SocketCAN", fd, ax.node_id)
-    return FastLink(link, ex)
-
-
-class FastLink:
-    """:class:`FastExchange` wired to a :class:`DriveLink`: keeps its ``sample``, the
-    CyclicExchange's statistics and SYNC counter, and the Master's dispatch as the Python
-    path does."""
-
-    def __init__(self, link: DriveLink, ex: FastExchange) -> None:
-        self.link = link
-        self.ex = ex
-        self._dropped = 0
-        assert link.cx is not None
-        c = link.cx.stats
-        self._base = (c.cycles, c.complete, c.incomplete, c.other_frames)
-
-    def wait_cycle(self, loop: Any, prev_start_ns: int, timing: Any, axis: Axis, run: bool,
-                   engaged: bool, cw_idle: int) -> Any:
-        """The wait for the deadline and the tick in ONE C call (FastExchange.wait_cycle);
-        then the sample, the statistics and the other frames' dispatch."""
-        try:
-            r = self.ex.wait_cycle(loop, prev_start_ns, timing, axis, run, engaged, cw_idle)
-        finally:
-            self._sync_counter()
-        return self._absorb(r)
-
-    def _sync_counter(self) -> None:
-        cx = self.link.cx
-        assert cx is not None
-        cx.sync_index = self.ex.io.sync_index  # Python's SYNCs (close()) continue the counter
-
-    def _absorb(self, r: Any) -> Any:
-        link = self.link
-        cx = link.cx
-        ex = self.ex
-        assert cx is not None
-        fb = ex.io.fb
-        s = link.sample
-        s.fresh = bool(r.fresh)
-        s.statusword = fb.statusword
-        if r.fresh:
-            s.position = r.position
-        s.link_acc = fb.link_acc
-        s.link_q = fb.link_q
-        st, cst, b = ex.io.stats, cx.stats, self._base
-        cst.cycles = b[0] + st.cycles
-        cst.complete = b[1] + st.complete
-        cst.incomplete = b[2] + st.incomplete
-        cst.other_frames = b[3] + st.other_frames
-        cx.cycle_sent_elsewhere()
-        if st.dropped != self._dropped:
-            link.master.dropped += st.dropped - self._dropped
-            self._dropped = st.dropped
-        if ex.io.n_other:
-            dispatch = link.master.dispatch
-            for msg in ex.other_frames():
-                dispatch(msg)
-        return r
-
-
 def guard_name(code: int) -> str:
     return GUARD_NAMES.get(code, str(code))
 
 
-__all__ = ["ENV", "FastExchange", "FastLink", "LoopLimits", "UdpGroup", "attach_fast_path",
+__all__ = ["ENV", "PdoExchange", "LoopLimits", "UdpGroup",
            "bus_socket", "guard_name", "socketcan_fd", "wanted"]
