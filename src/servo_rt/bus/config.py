@@ -20,6 +20,7 @@ from typing import Any
 import can
 
 from servo_rt.errors import InputError
+from servo_rt.inputs import unknown_key
 
 UDP_MULTICAST_GROUP = "239.74.163.2"   # python-can's UdpMulticastBus.DEFAULT_GROUP_IPv4
 _KNOWN_KEYS = {"interface", "channel", "bitrate", "options", "allow_network"}
@@ -47,7 +48,7 @@ class BusConfig:
         """Build from a TOML table; ``where`` prefixes key names in error messages."""
         unknown = sorted(set(data) - _KNOWN_KEYS)
         if unknown:
-            raise InputError(f"{where}.{unknown[0]}: unknown key (known: {sorted(_KNOWN_KEYS)})")
+            raise unknown_key("", f"{where}.{unknown[0]}", _KNOWN_KEYS)
         interface = data.get("interface")
         if interface is not None and not isinstance(interface, str):
             raise InputError(f"{where}.interface: expected a string, got {interface!r}")

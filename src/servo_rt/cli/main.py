@@ -3,25 +3,51 @@
 Subcommands are found by module name, like python-can's interfaces: every
 module ``servo_rt.cli.cmd_<name>`` defines ``register(subparsers)``, which adds
 its parser and sets ``func`` (``func(args) -> int``, the exit status).
-An :class:`~servo_rt.errors.InputError` becomes one line on stderr and exit 2.
+
+Errors (docs/configuration.md, "Errors"): every subcommand checks its arguments and files
+before it does any work (servo_rt.inputs). An :class:`~servo_rt.errors.InputError` -- also
+a bad option, which argparse reports -- becomes ONE line on stderr,
+``servo-rt <command>: error: <what>``, and exit status 2; nothing is written. A closed
+standard output (``servo-rt plan x.csv | head -1``) ends quietly with status 141 (128 +
+SIGPIPE, what the shell reports for a program that a broken pipe stops).
 """
 from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import pkgutil
 import sys
 from collections.abc import Sequence
+from typing import NoReturn
 
 from servo_rt.errors import InputError
 
+EXIT_INPUT = 2
+EXIT_BROKEN_PIPE = 128 + 13     # 128 + SIGPIPE
+
+
+class UsageError(InputError):
+    """A bad command line as argparse found it; ``prog`` is the (sub)command."""
+
+    def __init__(self, prog: str, message: str) -> None:
+        self.prog = prog
+        super().__init__(message)
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse with one-line errors: the message and a pointer to --help, no usage block."""
+
+    def error(self, message: str) -> NoReturn:
+        raise UsageError(self.prog, f"{message} (see {self.prog} --help)")
+
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = Parser(
         prog="servo-rt",
         description="Real-time servo-loop runtime for flexible-joint robots.",
     )
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=Parser)
     from servo_rt import cli
 
     for info in sorted(pkgutil.iter_modules(cli.__path__), key=lambda m: m.name):
@@ -31,17 +57,47 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _error(prog: str, message: object) -> int:
+    text = " ".join(str(message).split())   # one line, whatever the message holds
+    print(f"{prog}: error: {text}", file=sys.stderr)
+    return EXIT_INPUT
+
+
+def _quiet_stdout() -> None:
+    """After EPIPE: point stdout at /dev/null so that the exit flush does not fail again."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+    except (OSError, ValueError, AttributeError):
+        pass
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
-    if not getattr(args, "func", None):
-        parser.print_help()
-        return 2
+    prog = "servo-rt"
     try:
-        return int(args.func(args) or 0)
+        args = parser.parse_args(argv)
+        if not getattr(args, "func", None):
+            parser.print_help()
+            return EXIT_INPUT
+        prog = f"servo-rt {args.command}"
+        rc = int(args.func(args) or 0)
+        sys.stdout.flush()
+        return rc
+    except UsageError as exc:
+        return _error(exc.prog, exc)
     except InputError as exc:
-        print(f"servo-rt {args.command}: error: {exc}", file=sys.stderr)
-        return 2
+        return _error(prog, exc)
+    except BrokenPipeError:
+        _quiet_stdout()
+        return EXIT_BROKEN_PIPE
+    except MemoryError:
+        return _error(prog, "out of memory (a larger --dt or a shorter --duration?)")
+    except OSError as exc:
+        if exc.filename is None:
+            raise
+        return _error(prog, f"{exc.filename}: {exc.strerror or exc}")
     except KeyboardInterrupt:
         return 130
 

@@ -16,11 +16,12 @@ from __future__ import annotations
 import math
 import tomllib
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
 from servo_rt.errors import InputError
+from servo_rt.inputs import check_memory, read_text, unknown_key
 
 OVERRUN_POLICIES = ("skip", "catch-up")
 EXCHANGES = ("auto", "c", "python")
@@ -196,18 +197,43 @@ class DaemonConfig:
         raise KeyError(name)
 
 
+def _keys(cls: type, *, drop: tuple[str, ...] = ()) -> tuple[str, ...]:
+    """The TOML keys of a section: its dataclass fields (less the derived ones)."""
+    return tuple(f.name for f in fields(cls) if f.name not in drop)
+
+
+KEYS_TOP = _keys(DaemonConfig, drop=("source",))
+KEYS_BUS = _keys(BusSection)
+KEYS_LOOP = _keys(LoopSection)
+KEYS_AXIS = _keys(AxisSection)
+KEYS_ENCODER = _keys(EncoderSection)
+KEYS_PID = _keys(PidSection)
+KEYS_FEEDFORWARD = _keys(FeedForwardSection, drop=("model",))
+KEYS_LIMITS = _keys(LimitsSection)
+KEYS_CONTROL = _keys(ControlSection)
+KEYS_TELEMETRY = _keys(TelemetrySection)
+#: bytes per sample of the telemetry ring (servo_rt.daemon.telemetry.TelemetryRing: int64 k,
+#: five float64, int32 status)
+RING_SAMPLE_BYTES = 8 + 5 * 8 + 4
+
+
 # ---- the reader ------------------------------------------------------------------------------
 
 class _Table:
     """One TOML table being read: tracks the keys used so that the rest are 'unknown'."""
 
-    def __init__(self, data: Any, path: str, src: str) -> None:
+    def __init__(self, data: Any, path: str, src: str, known: tuple[str, ...] = ()) -> None:
         self.src = src
         self.path = path
         if not isinstance(data, Mapping):
             self.fail("", f"expected a table, got {_tname(data)}")
         self.data = data
         self.used: set[str] = set()
+        self.known = known
+        # unknown keys first: a typo (kpp) is named as such, not as the key it misses (kp)
+        for key in data:
+            if known and key not in known:
+                raise unknown_key(self.src, self.where(key), known)
 
     def where(self, key: str) -> str:
         if not key:
@@ -278,17 +304,17 @@ class _Table:
             self.fail(key, f"must be one of {', '.join(choices)}; got {v!r}")
         return v
 
-    def table(self, key: str, required: bool = True) -> _Table | None:
+    def table(self, key: str, required: bool = True, *,
+              known: tuple[str, ...] = ()) -> _Table | None:
         v = self.raw(key, required)
         if v is None:
             return None
-        return _Table(v, self.where(key), self.src)
+        return _Table(v, self.where(key), self.src, known)
 
     def finish(self) -> None:
-        unknown = sorted(k for k in self.data if k not in self.used)
+        unknown = [k for k in self.data if k not in self.used]
         if unknown:
-            known = ", ".join(sorted(self.used))
-            self.fail(unknown[0], f"unknown key (known here: {known})")
+            raise unknown_key(self.src, self.where(unknown[0]), self.known or self.used)
 
 
 def _tname(v: Any) -> str:
@@ -437,13 +463,13 @@ def _axis(t: _Table) -> AxisSection:
     rated = t.number("rated_torque_nm", 0.0, ge=0.0)
     hb = t.number("heartbeat_timeout_s", 0.1, gt=0.0)
     sync_to = t.number("sync_timeout_s", 0.0, ge=0.0, le=60.0)
-    enc = _encoder(t.table("encoder"))  # type: ignore[arg-type]
-    pid_t = t.table("pid", required=mode == "cst")
+    enc = _encoder(t.table("encoder", known=KEYS_ENCODER))  # type: ignore[arg-type]
+    pid_t = t.table("pid", required=mode == "cst", known=KEYS_PID)
     if mode == "csp" and pid_t is not None:
         t.fail("pid", "not used in mode csp (the drive closes the position loop); remove it")
     pid = _pid(pid_t) if pid_t is not None else None
-    ff = _feedforward(t.table("feedforward", required=False))
-    lim = _limits(t.table("limits"))  # type: ignore[arg-type]
+    ff = _feedforward(t.table("feedforward", required=False, known=KEYS_FEEDFORWARD))
+    lim = _limits(t.table("limits", known=KEYS_LIMITS))  # type: ignore[arg-type]
     t.finish()
     return AxisSection(name, node_id, mode, side, gear, enc, pid, ff, lim, rated, hb, sync_to)
 
@@ -485,13 +511,14 @@ def _telemetry(t: _Table | None) -> TelemetrySection:
 
 def parse_config(data: Mapping[str, Any], source: str = "config") -> DaemonConfig:
     """Check a decoded TOML document; ``source`` (the file name) starts every error message."""
-    top = _Table(data, "", source)
-    bus = _bus(top.table("bus"))  # type: ignore[arg-type]
-    loop = _loop(top.table("loop", required=False))
+    top = _Table(data, "", source, KEYS_TOP)
+    bus = _bus(top.table("bus", known=KEYS_BUS))  # type: ignore[arg-type]
+    loop = _loop(top.table("loop", required=False, known=KEYS_LOOP))
     raw_axes = top.raw("axes", True)
     if not isinstance(raw_axes, list) or not raw_axes:
         top.fail("axes", "expected one or more [[axes]] tables")
-    axes = tuple(_axis(_Table(a, f"axes[{i}]", source)) for i, a in enumerate(raw_axes))
+    axes = tuple(_axis(_Table(a, f"axes[{i}]", source, KEYS_AXIS))
+                 for i, a in enumerate(raw_axes))
     seen_names: dict[str, int] = {}
     seen_ids: dict[int, int] = {}
     for i, ax in enumerate(axes):
@@ -503,23 +530,22 @@ def parse_config(data: Mapping[str, Any], source: str = "config") -> DaemonConfi
                              f"[{seen_ids[ax.node_id]}]'s node-ID")
         seen_names[ax.name] = i
         seen_ids[ax.node_id] = i
-    control = _control(top.table("control", required=False))
-    telemetry = _telemetry(top.table("telemetry", required=False))
+    control = _control(top.table("control", required=False, known=KEYS_CONTROL))
+    telemetry = _telemetry(top.table("telemetry", required=False,
+                                          known=KEYS_TELEMETRY))
     top.finish()
+    check_memory(f"{source}: telemetry.ring_s", telemetry.ring_s / loop.period_s,
+                 RING_SAMPLE_BYTES, "ring samples",
+                 hint=f"a shorter ring_s than {telemetry.ring_s:g} s")
     return DaemonConfig(source, bus, loop, axes, control, telemetry)
 
 
 def load_config(path: str | Path) -> DaemonConfig:
     """Read and check a configuration file; InputError names the file and key."""
     src = str(path)
+    text = read_text(path)
     try:
-        raw = Path(path).read_bytes()
-    except OSError as exc:
-        raise InputError(f"{src}: cannot read: {exc.strerror or exc}") from None
-    try:
-        data = tomllib.loads(raw.decode("utf-8"))
-    except UnicodeDecodeError as exc:
-        raise InputError(f"{src}: not UTF-8 text: {exc}") from None
+        data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise InputError(f"{src}: invalid TOML: {exc}") from None
     return parse_config(data, src)
