@@ -161,3 +161,25 @@ def test_pid_params_bridge(doc):
     p = cfg.axes[0].pid_params(cfg.loop.period_s)
     assert p.kp == cfg.axes[0].pid.kp and p.out_limit == cfg.axes[0].limits.torque_nm
     assert p.dt == 0.0005
+
+
+def test_the_example_drive_matches_the_example_axis():
+    """`servo-rt plant` without --config runs plant-sim.toml, the drive of `servo-rt run`'s
+    example axis-sim.toml: same encoder counts, gear ratio and rated torque."""
+    from servo_rt.drive.config import DriveConfig, example_plant_config_path
+
+    ax = load_config(example_config_path()).axes[0]
+    drive = DriveConfig.load(example_plant_config_path())
+    assert drive.encoder_counts == ax.encoder.counts_per_rev == 65536
+    assert drive.gear_motor_revs / drive.gear_shaft_revs == ax.gear_ratio
+    assert drive.rated_torque_mNm == round(ax.rated_torque_nm * 1000)
+    assert drive.plant["model"] == "hd_arm"
+
+
+def test_a_typo_is_named_not_the_key_it_misses(doc):
+    d = copy.deepcopy(doc)
+    d["axes"][0]["pid"]["kpp"] = d["axes"][0]["pid"].pop("kp")
+    assert err(d).startswith("axis.toml: axes[0].pid.kpp: unknown key; did you mean 'kp'?")
+    d = copy.deepcopy(doc)
+    d["loop"]["perod_s"] = 0.001
+    assert "axis.toml: loop.perod_s: unknown key; did you mean 'period_s'?" in err(d)

@@ -33,7 +33,7 @@ def test_unknown_key_names_file_table_and_suggestion(tmp_path):
     with pytest.raises(InputError) as exc:
         load_plant(f)
     msg = str(exc.value)
-    assert str(f) in msg and "J_link" in msg and "'J_l'" in msg and "[plant.params]" in msg
+    assert msg.startswith(f"{f}: plant.params.J_link: unknown key; did you mean 'J_l'?")
 
 
 @pytest.mark.parametrize("text,needle", [
@@ -94,3 +94,23 @@ def test_defaults_are_the_documented_rig():
 def test_docs_table_is_current():
     assert all_tables().strip() in DOCS.read_text(), \
         "docs/plant.md is stale: paste servo_rt.plant.table.all_tables()"
+
+
+@pytest.mark.parametrize("text,needle", [
+    ('[plant]\nmodel = "hd_arm"\nJ_link = 0.1\n', "plant.J_link: unknown key; did you mean 'J_l'?"),
+    ('[plant]\nmodel = "hd_arm"\n[plant.params]\nJ_link = 0.1\n',
+     "plant.params.J_link: unknown key; did you mean 'J_l'?"),
+    ('[plant]\nmodel = "rigid"\nJJ = 0.1\n', "plant.JJ: unknown key; did you mean 'J'?"),
+    ('[plant]\nmodel = "hd_armm"\n', "plant.model: unknown model 'hd_armm'; did you mean"),
+    ('[drive]\nencoder_count = 4096\n', "drive.encoder_count: unknown key; did you mean"),
+    ('[driv]\n', "driv: unknown key; did you mean 'drive'?"),
+])
+def test_drive_config_typos_name_the_file_and_table(tmp_path, text, needle):
+    """servo-rt plant --config: the typo is named in its own table, with the file."""
+    from servo_rt.drive.config import DriveConfig
+    from servo_rt.drive.process import make_plant
+
+    f = write(tmp_path, text)
+    with pytest.raises(InputError) as exc:
+        make_plant(DriveConfig.load(f), str(f))
+    assert str(exc.value).startswith(f"{f}: {needle}")

@@ -4,8 +4,11 @@ from __future__ import annotations
 import argparse
 import logging
 
+import can
+
 from servo_rt.bus import BusConfig, open_bus
 from servo_rt.errors import InputError
+from servo_rt.inputs import did_you_mean, input_file, int_range, output_file
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -21,7 +24,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     p.add_argument("--channel", help="python-can channel (vcan0, 239.74.163.2, ...)")
     p.add_argument("--bitrate", type=int, help="bit/s (hardware interfaces)")
     p.add_argument("--node-id", type=int, default=1, help="CANopen node-ID 1..127 (default 1)")
-    p.add_argument("--config", help="plant.toml with [drive] and [plant] tables")
+    p.add_argument("--config", help="plant.toml with [drive] and [plant] tables (default: "
+                   "servo_rt/data/plant-sim.toml, the drive of servo-rt run's example "
+                   "axis-sim.toml)")
     p.add_argument("--log", help="write the drive's true state, one CSV row per SYNC")
     p.add_argument("--rt-priority", type=int, default=0, metavar="N",
                    help="run the drive process SCHED_FIFO at priority N (1..99; a real drive "
@@ -31,14 +36,25 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
 
 
 def run(args: argparse.Namespace) -> int:
-    from servo_rt.drive.config import DriveConfig
-    from servo_rt.drive.process import serve
+    from servo_rt.drive.config import DriveConfig, example_plant_config_path
+    from servo_rt.drive.process import make_plant, serve
 
+    # everything is checked before the bus is opened
+    int_range("--node-id", args.node_id, 1, 127)
+    int_range("--rt-priority", args.rt_priority, 0, 99)
+    if args.bitrate is not None:
+        int_range("--bitrate", args.bitrate, 1000, 1_000_000)
+    if args.log:
+        output_file("--log", args.log, (".csv",))
+    path = args.config or str(example_plant_config_path())
+    cfg = DriveConfig.load(input_file("--config" if args.config else "", path))
+    plant = make_plant(cfg, path)
+    if args.interface is not None and args.interface not in can.VALID_INTERFACES:
+        raise InputError(f"--interface: {args.interface!r} is not a python-can interface"
+                         f"{did_you_mean(args.interface, can.VALID_INTERFACES)}")
+    bus_cfg = BusConfig(args.interface, args.channel, args.bitrate)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING)
-    if not 1 <= args.node_id <= 127:
-        raise InputError(f"--node-id: {args.node_id} outside 1..127")
-    cfg = DriveConfig.load(args.config) if args.config else DriveConfig()
-    bus = open_bus(BusConfig(args.interface, args.channel, args.bitrate))
+    bus = open_bus(bus_cfg)
     if args.rt_priority:
         import os
         import sys
@@ -48,4 +64,4 @@ def run(args: argparse.Namespace) -> int:
         except (PermissionError, OSError, ValueError) as exc:
             print(f"servo-rt plant: warning: SCHED_FIFO {args.rt_priority} not set: {exc}",
                   file=sys.stderr)
-    return serve(bus, args.node_id, cfg, args.log)
+    return serve(bus, args.node_id, cfg, args.log, plant)

@@ -2,12 +2,14 @@
 from __future__ import annotations
 
 import argparse
+import math
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from servo_rt.errors import InputError
+from servo_rt.inputs import check_memory, input_file, output_file, positive, unknown_key
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -41,22 +43,38 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
+#: bytes per control period of a simulation (servo_rt.sim.closedloop: 18 float64 fields and
+#: an int32 status), and of the 12-column table that --out x.csv stacks on top
+SIM_PERIOD_BYTES = 18 * 8 + 4
+CSV_PERIOD_BYTES = 12 * 8
+SIM_TABLES = ("plant", "pid", "drive")
+
+
 def run(args: argparse.Namespace) -> int:
     from servo_rt.plant import PARAM_CLASSES, HdArmParams
     from servo_rt.plant.config import load_toml, plant_from_table
     from servo_rt.sim.scenario import default_pid, pid_from_table, run_scenario
 
+    # the arguments first, then the file, then the size: nothing runs before all are good
+    if args.distance is not None and not (math.isfinite(args.distance) and args.distance != 0):
+        raise InputError(f"--distance: must be a non-zero finite number of rad, got "
+                         f"{args.distance!r}")
+    if args.time is not None:
+        positive("--time", args.time)
+    if args.duration is not None:
+        positive("--duration", args.duration)
+    if args.out is not None:
+        output_file("--out", args.out, (".npz", ".csv"))
     if args.config is not None:
         if args.plant is not None:
             raise InputError("--plant and --config: give one (the model is [plant] model)")
-        doc = load_toml(args.config)
-        params, substeps = plant_from_table(doc, str(args.config))
-        pid = default_pid(params)
+        doc = load_toml(input_file("--config", args.config))
         for key in doc:
             # [drive]: the simulated drive's CAN objects (servo-rt plant), not used here
-            if key not in ("plant", "pid", "drive"):
-                raise InputError(f"{args.config}: unknown table [{key}] (valid: plant, pid, "
-                                 "drive)")
+            if key not in SIM_TABLES:
+                raise unknown_key(str(args.config), key, SIM_TABLES)
+        params, substeps = plant_from_table(doc, str(args.config))
+        pid = default_pid(params)
         if "pid" in doc:
             pid = pid_from_table(doc["pid"], str(args.config), pid)
     else:
@@ -66,6 +84,15 @@ def run(args: argparse.Namespace) -> int:
     hd = isinstance(params, HdArmParams)
     distance = args.distance if args.distance is not None else (162.0 if hd else 0.7854)
     move_time = args.time if args.time is not None else (0.82 if hd else 4.0)
+    dt = 0.0005                 # the control period of servo_rt.sim.closedloop.simulate
+    span = args.duration if args.duration is not None else (
+        move_time + 1.18 if not args.method.startswith("nine-") else None)
+    if span is not None:
+        per = SIM_PERIOD_BYTES + (CSV_PERIOD_BYTES if args.out and args.out.suffix == ".csv"
+                                  else 0)
+        check_memory("--duration" if args.duration is not None else "--time",
+                     span / dt, per, "control periods",
+                     hint=f"{span:g} s at {dt:g} s per period")
     table, res = run_scenario(params, substeps=substeps, method=args.method, distance=distance,
                               move_time=move_time, ff=args.ff, ref_mode=args.ref_mode,
                               delay=args.delay, duration=args.duration, pid=pid)
@@ -87,13 +114,10 @@ def run(args: argparse.Namespace) -> int:
                 "ref_a": res.ref[:, 2], "meas": res.meas, "q_cmp": res.q_cmp, "tau": res.tau,
                 "tau_ff": res.tau_ff, "motor_q": res.motor_q, "link_q": res.link_q,
                 "link_acc": res.link_acc, "tip_acc": res.tip_acc}
-        args.out.parent.mkdir(parents=True, exist_ok=True)
         if args.out.suffix == ".npz":
             np.savez(args.out, **cols)
-        elif args.out.suffix == ".csv":
+        else:
             np.savetxt(args.out, np.column_stack(list(cols.values())), delimiter=",",
                        header=",".join(cols), comments="")
-        else:
-            raise InputError(f"--out {args.out}: use a .npz or .csv file name")
         print(f"  wrote {args.out}")
     return 0

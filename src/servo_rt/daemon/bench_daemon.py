@@ -584,7 +584,9 @@ def _daemon_phase(work: Path, config: str | None, period_s: float, duration_s: f
     py = sys.executable
     plant_cmd = [py, "-m", "servo_rt.cli.main", "plant", "--interface", str(cfg.bus.interface),
                  "--channel", str(cfg.bus.channel), "--node-id", str(cfg.axes[0].node_id)]
-    plant_toml = Path(__file__).resolve().parents[1] / "data" / "plant-sim.toml"
+    from servo_rt.drive.config import example_plant_config_path
+
+    plant_toml = example_plant_config_path()
     if plant_toml.is_file():
         plant_cmd += ["--config", str(plant_toml)]
     if plant_priority:

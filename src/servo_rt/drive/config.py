@@ -1,5 +1,9 @@
 """Configuration of the simulated drive (``servo-rt plant --config plant.toml``).
 
+Without ``--config``, ``servo-rt plant`` runs :func:`example_plant_config_path` (the drive of
+the daemon's example ``axis-sim.toml``: 65536 counts, 1:80, the harmonic-drive arm); the
+dataclass defaults below are the bare drive of the unit tests and the shipped EDS.
+
     [drive]                      # all optional; defaults below
     period_us = 500              # 0x1006 default: physics step per SYNC, us
     rated_torque_mNm = 1000      # 0x6076
@@ -27,6 +31,7 @@ from pathlib import Path
 from typing import Any
 
 from servo_rt.errors import InputError
+from servo_rt.inputs import read_text, unknown_key
 
 _LIMITS: dict[str, tuple[float, float]] = {
     "period_us": (50, 100_000),
@@ -62,9 +67,9 @@ class DriveConfig:
 
     @classmethod
     def from_mapping(cls, data: Mapping[str, Any], where: str = "plant.toml") -> DriveConfig:
-        unknown = sorted(set(data) - {"drive", "plant"})
-        if unknown:
-            raise InputError(f"{where}: unknown table or key {unknown[0]!r} (known: drive, plant)")
+        for key in data:
+            if key not in ("drive", "plant"):
+                raise unknown_key(where, key, ("drive", "plant"))
         drive = data.get("drive", {})
         if not isinstance(drive, Mapping):
             raise InputError(f"{where}: [drive] must be a table")
@@ -72,7 +77,7 @@ class DriveConfig:
         names = {f.name: f for f in fields(cls) if f.name != "plant"}
         for key, value in drive.items():
             if key not in names:
-                raise InputError(f"{where}: drive.{key}: unknown key (known: {sorted(names)})")
+                raise unknown_key(where, f"drive.{key}", names)
             lo, hi = _LIMITS[key]
             is_float = isinstance(names[key].default, float)
             if isinstance(value, bool) or not isinstance(value, (int, float) if is_float else int):
@@ -88,10 +93,15 @@ class DriveConfig:
     @classmethod
     def load(cls, path: str | Path) -> DriveConfig:
         p = Path(path)
+        text = read_text(p)
         try:
-            data = tomllib.loads(p.read_text())
-        except OSError as exc:
-            raise InputError(f"{p}: cannot read: {exc.strerror}") from exc
+            data = tomllib.loads(text)
         except tomllib.TOMLDecodeError as exc:
-            raise InputError(f"{p}: {exc}") from exc
+            raise InputError(f"{p}: invalid TOML: {exc}") from None
         return cls.from_mapping(data, str(p))
+
+
+def example_plant_config_path() -> Path:
+    """The simulated drive of the daemon's example (``servo_rt/data/plant-sim.toml``, the
+    counterpart of ``axis-sim.toml``): what ``servo-rt plant`` runs without ``--config``."""
+    return Path(__file__).resolve().parents[1] / "data" / "plant-sim.toml"

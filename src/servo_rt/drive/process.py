@@ -16,28 +16,32 @@ from servo_rt.drive.config import DriveConfig
 from servo_rt.drive.plant_port import PlantPort, RigidInertia
 from servo_rt.drive.sim import Frame, SimulatedDrive, StepRecord
 from servo_rt.errors import InputError
+from servo_rt.inputs import unknown_key
 
 log = logging.getLogger(__name__)
 
 LOG_FIELDS = [f.name for f in dataclasses.fields(StepRecord)]
 
 
-def make_plant(cfg: DriveConfig) -> PlantPort:
-    """The plant of ``[plant] model = ...``: the rigid stand-in, or a model of servo_rt.plant."""
+def make_plant(cfg: DriveConfig, where: str = "plant.toml") -> PlantPort:
+    """The plant of ``[plant] model = ...``: the rigid stand-in, or a model of servo_rt.plant.
+    ``where`` (the file) starts every error message."""
     params = dict(cfg.plant)
     model = params.pop("model", "rigid")
     if model == "rigid":
-        allowed = {"J", "b", "r_acc", "tau_max"}
-        bad = sorted(set(params) - allowed)
-        if bad:
-            raise InputError(f"plant.{bad[0]}: unknown key for model 'rigid' (known: {sorted(allowed)})")
+        allowed = ("J", "b", "r_acc", "tau_max")
+        for key, value in params.items():
+            if key not in allowed:
+                raise unknown_key(where, f"plant.{key}", ("model", *allowed))
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise InputError(f"{where}: plant.{key}: expected a number, got {value!r}")
         return RigidInertia(gear_ratio=cfg.gear_motor_revs / cfg.gear_shaft_revs,
                             **{k: float(v) for k, v in params.items()})
     try:
         from servo_rt.plant import drive_port  # type: ignore[attr-defined]
     except ImportError as exc:
-        raise InputError(f"plant.model: {model!r} needs servo_rt.plant ({exc})") from exc
-    return drive_port(model, params, cfg)  # type: ignore[no-any-return,return-value]
+        raise InputError(f"{where}: plant.model: {model!r} needs servo_rt.plant ({exc})") from exc
+    return drive_port(model, params, cfg, where)  # type: ignore[no-any-return,return-value]
 
 
 class CsvStepLog:
@@ -116,7 +120,9 @@ def run_drive(bus: can.BusABC, drive: SimulatedDrive, stop: threading.Event,
         _send(bus, drive.poll(clock()))
 
 
-def serve(bus: can.BusABC, node_id: int, cfg: DriveConfig, log_path: str | None) -> int:
+def serve(bus: can.BusABC, node_id: int, cfg: DriveConfig, log_path: str | None,
+          plant: PlantPort | None = None) -> int:
+    """Run the drive on ``bus`` until SIGTERM/SIGINT; ``plant``: made from ``cfg`` if None."""
     stop = threading.Event()
 
     def on_signal(signum: int, frame: object) -> None:
@@ -126,7 +132,7 @@ def serve(bus: can.BusABC, node_id: int, cfg: DriveConfig, log_path: str | None)
     signal.signal(signal.SIGINT, on_signal)
     fh = open(log_path, "w", newline="") if log_path else None  # noqa: SIM115 (closed below)
     step_log = CsvStepLog(fh) if fh else None
-    drive = SimulatedDrive(node_id, cfg, make_plant(cfg), on_step=step_log)
+    drive = SimulatedDrive(node_id, cfg, plant or make_plant(cfg), on_step=step_log)
     try:
         run_drive(bus, drive, stop)
     finally:

@@ -15,32 +15,35 @@ closest valid name.
 """
 from __future__ import annotations
 
-import difflib
 import tomllib
 from pathlib import Path
 from typing import Any
 
 from servo_rt.errors import InputError
+from servo_rt.inputs import did_you_mean, read_text, unknown_key
 from servo_rt.plant.model import PlantParams
 from servo_rt.plant.params import PARAM_CLASSES
 
 PLANT_KEYS = ("model", "substeps", "params")
 
 
-def _unknown(where: str, key: str, valid: list[str] | tuple[str, ...]) -> InputError:
-    close = difflib.get_close_matches(key, list(valid), n=1)
-    hint = f"; did you mean {close[0]!r}?" if close else ""
-    return InputError(f"{where}: unknown key {key!r}{hint} (valid: {', '.join(valid)})")
+def unknown_model(where: str, model: object, extra: tuple[str, ...] = ()) -> InputError:
+    """``where: plant.model: unknown model 'two_mas'; did you mean 'two_mass'? (...)``."""
+    known = (*extra, *PARAM_CLASSES)
+    return InputError(f"{where}: plant.model: unknown model {model!r}"
+                      f"{did_you_mean(str(model), known)} (known: {', '.join(known)})")
 
 
-def params_from_mapping(model: str, values: dict[str, Any], where: str) -> PlantParams:
+def params_from_mapping(model: str, values: dict[str, Any], where: str,
+                        table: str = "plant.params") -> PlantParams:
+    """The model's parameters; ``where`` (the file) and ``table`` name an unknown key."""
     if model not in PARAM_CLASSES:
-        raise _unknown(f"{where}: model", model, tuple(PARAM_CLASSES))
+        raise unknown_model(where, model)
     cls = PARAM_CLASSES[model]
     names = cls.names()
     for key in values:
         if key not in names:
-            raise _unknown(f"{where} [plant.params] (model {model})", key, names)
+            raise unknown_key(where, f"{table}.{key}", names)
     try:
         return cls(**values)  # type: ignore[return-value]
     except InputError as exc:
@@ -56,7 +59,7 @@ def plant_from_table(doc: dict[str, Any], where: str) -> tuple[PlantParams, int]
         raise InputError(f"{where}: [plant] must be a table")
     for key in table:
         if key not in PLANT_KEYS:
-            raise _unknown(f"{where} [plant]", key, PLANT_KEYS)
+            raise unknown_key(where, f"plant.{key}", PLANT_KEYS)
     if "model" not in table:
         raise InputError(f"{where} [plant]: missing key 'model' (one of "
                          f"{', '.join(PARAM_CLASSES)})")
@@ -73,12 +76,10 @@ def plant_from_table(doc: dict[str, Any], where: str) -> tuple[PlantParams, int]
 
 
 def load_toml(path: str | Path) -> dict[str, Any]:
-    path = Path(path)
+    """A TOML file as a dict; InputError for a missing, binary or malformed file."""
+    text = read_text(path)
     try:
-        with path.open("rb") as fh:
-            return tomllib.load(fh)
-    except FileNotFoundError:
-        raise InputError(f"{path}: no such file") from None
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise InputError(f"{path}: invalid TOML: {exc}") from None
 

@@ -13,9 +13,10 @@ from typing import Any
 
 from servo_rt.drive.plant_port import Measurements
 from servo_rt.errors import InputError
-from servo_rt.plant.config import params_from_mapping
+from servo_rt.inputs import unknown_key
+from servo_rt.plant.config import params_from_mapping, unknown_model
 from servo_rt.plant.model import Plant
-from servo_rt.plant.params import HdArmParams
+from servo_rt.plant.params import PARAM_CLASSES, HdArmParams
 
 
 class PlantDrivePort:
@@ -39,27 +40,40 @@ class PlantDrivePort:
         return Measurements(m.motor_q, m.motor_v, float(self.plant.cdata.tau), m.link_q, tip)
 
 
-def drive_port(model: str, params: dict[str, Any], cfg: Any) -> PlantDrivePort:
+def drive_port(model: str, params: dict[str, Any], cfg: Any,
+               where: str = "plant.toml") -> PlantDrivePort:
+    """The plant of the drive's ``[plant]`` table; ``where`` (the file) starts every error,
+    which names the table the key is in (``plant.X`` or ``plant.params.X``)."""
+    if model not in PARAM_CLASSES:
+        raise unknown_model(where, model, ("rigid",))
+    names = PARAM_CLASSES[model].names()
     values = dict(params)
     nested = values.pop("params", None)  # the layout of `servo-rt sim`: [plant.params]
+    for key in values:
+        if key != "substeps" and key not in names:
+            raise unknown_key(where, f"plant.{key}", ("model", "substeps", "params", *names))
     if nested is not None:
         if not isinstance(nested, dict):
-            raise InputError("plant.params: must be a table")
+            raise InputError(f"{where}: plant.params: must be a table")
+        for key in nested:
+            if key not in names:
+                raise unknown_key(where, f"plant.params.{key}", names)
         dup = sorted(set(nested) & set(values) - {"substeps"})
         if dup:
-            raise InputError(f"plant.{dup[0]}: given both in [plant] and in [plant.params]")
+            raise InputError(f"{where}: plant.{dup[0]}: given both in [plant] and in "
+                             "[plant.params]")
         values.update(nested)
     substeps = values.pop("substeps", 4)
     if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
-        raise InputError(f"plant.substeps: must be an integer >= 1, got {substeps!r}")
+        raise InputError(f"{where}: plant.substeps: must be an integer >= 1, got {substeps!r}")
     if model == "hd_arm":
         ratio = float(cfg.gear_motor_revs) / float(cfg.gear_shaft_revs)
         counts = float(cfg.encoder_counts)
         for key, drive_value, obj in (("N", ratio, "drive.gear_motor_revs/gear_shaft_revs"),
                                       ("enc_counts", counts, "drive.encoder_counts")):
             if key in values and float(values[key]) != drive_value:
-                raise InputError(f"plant.{key} = {values[key]} disagrees with {obj} = "
+                raise InputError(f"{where}: plant.{key} = {values[key]} disagrees with {obj} = "
                                  f"{drive_value:g}; leave plant.{key} out to use the drive's")
             values[key] = drive_value
-    p = params_from_mapping(model, values, "plant.toml [plant]")
+    p = params_from_mapping(model, values, where)
     return PlantDrivePort(Plant(p, substeps))

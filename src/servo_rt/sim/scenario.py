@@ -9,6 +9,7 @@ import numpy as np
 
 from servo_rt.core import Axis, FeedForward, PidParams
 from servo_rt.errors import InputError
+from servo_rt.inputs import unknown_key
 from servo_rt.planner import SegmentTable, hermite, plan_pvt, plan_septic, trapezoid_from_times
 from servo_rt.plant import HdArmParams, Plant, PlantParams, SpongParams, TwoMassParams
 from servo_rt.sim.closedloop import GravityFF, SimResult, simulate
@@ -37,13 +38,13 @@ def default_pid(params: PlantParams, dt: float = 0.0005) -> PidParams:
 def pid_from_table(table: dict[str, Any], where: str, base: PidParams) -> PidParams:
     names = [f.name for f in fields(PidParams)]
     values = {f: getattr(base, f) for f in names}
+    if not isinstance(table, dict):
+        raise InputError(f"{where}: pid: expected a table, got {table!r}")
     for key, val in table.items():
         if key not in names:
-            import difflib
-
-            close = difflib.get_close_matches(key, names, n=1)
-            hint = f"; did you mean {close[0]!r}?" if close else ""
-            raise InputError(f"{where} [pid]: unknown key {key!r}{hint}")
+            raise unknown_key(where, f"pid.{key}", names)
+        if isinstance(val, bool) or not isinstance(val, (int, float)):
+            raise InputError(f"{where}: pid.{key}: expected a number, got {val!r}")
         values[key] = val
     try:
         return PidParams(**values)
