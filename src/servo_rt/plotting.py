@@ -1,6 +1,7 @@
 """Plots (matplotlib is an optional extra: pip install 'servo-rt[plot]')."""
 from __future__ import annotations
 
+import zipfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -8,6 +9,7 @@ from typing import Any
 import numpy as np
 
 from servo_rt.errors import InputError
+from servo_rt.inputs import PLOT_HINT
 
 LABELS = {
     "q": "q (rad)", "v": "v (rad/s)", "a": "a (rad/s²)", "j": "jerk (rad/s³)",
@@ -30,7 +32,7 @@ def pyplot_or_none() -> Any | None:
 def pyplot() -> Any:
     plt = pyplot_or_none()
     if plt is None:
-        raise InputError("plotting needs matplotlib: pip install 'servo-rt[plot]'")
+        raise InputError(f"drawing needs matplotlib, which is not installed: {PLOT_HINT}")
     return plt
 
 
@@ -89,9 +91,9 @@ def is_recording(path: str | Path) -> bool:
     if path.suffix == ".npz":
         return True
     try:
-        with open(path) as fh:
+        with open(path, encoding="utf-8") as fh:
             header = [h.strip() for h in fh.readline().split(",")]
-    except OSError:
+    except (OSError, UnicodeDecodeError):
         return False
     return all(f in header for f in RECORDING_FIELDS)
 
@@ -103,7 +105,7 @@ def load_recording(path: str | Path) -> dict[str, np.ndarray]:
     path = Path(path)
     try:
         data = load(path)
-    except (OSError, ValueError, KeyError) as exc:
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as exc:
         raise InputError(f"{path}: cannot read a daemon recording: {exc}") from None
     missing = [f for f in RECORDING_FIELDS if f not in data]
     if missing:
@@ -152,7 +154,6 @@ def plot_recordings(runs: Sequence[tuple[str, dict[str, np.ndarray]]], out: Path
     if title:
         fig.suptitle(title)
     fig.tight_layout()
-    out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=110)
     plt.close(fig)
     return out

@@ -8,34 +8,75 @@ and writes a JSON report and, with matplotlib, a histogram PNG.
 from __future__ import annotations
 
 import argparse
+import math
+import os
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from servo_rt.errors import InputError
+from servo_rt.inputs import (
+    PLOT_SUFFIXES,
+    check_memory,
+    did_you_mean,
+    input_file,
+    int_range,
+    non_negative,
+    output_file,
+)
+
+PATHS = ("fast", "python")
 
 
-def _positive(kind: type, what: str):
-    def conv(text: str):
+#: estimated bytes kept per loop tick and scenario (latency, work and cycle samples, int64,
+#: and their sorted copies for the percentiles)
+TICK_BYTES = 6 * 8
+#: the same for the daemon session: its per-tick timing samples and the recording
+DAEMON_TICK_BYTES = 6 * 8 + 128
+
+
+def _positive(kind: type, what: str) -> Callable[[str], Any]:
+    def conv(text: str) -> Any:
         try:
             v = kind(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"{what}: not a number: {text!r}") from None
-        if not v > 0:
-            raise argparse.ArgumentTypeError(f"{what}: must be > 0, got {text}")
+        if not (math.isfinite(v) and v > 0):
+            raise argparse.ArgumentTypeError(f"{what}: must be a finite number > 0, got {text}")
         return v
     return conv
+
+
+def _outputs(args: argparse.Namespace) -> None:
+    """--json, --plot (and --samples) name files in existing folders, with their suffix."""
+    if args.json is not None:
+        output_file("--json", args.json, (".json",))
+    if args.plot is not None:
+        output_file("--plot", args.plot, PLOT_SUFFIXES)
+    if getattr(args, "samples", None) is not None:
+        output_file("--samples", args.samples, (".npz",))
+
+
+def _cpu(cpu: int) -> None:
+    n = os.cpu_count() or 1
+    if not -1 <= cpu < n:
+        raise InputError(f"--cpu: must be -1 (no affinity) or 0..{n - 1}, got {cpu}")
 
 
 def run_loop(args: argparse.Namespace) -> int:
     from servo_rt.daemon.jitter import run_benchmark
 
-    if not 0 <= args.priority <= 99:
-        raise InputError(f"--priority: must be 0..99, got {args.priority}")
+    int_range("--priority", args.priority, 0, 99)
     if args.busy < 0:
         raise InputError(f"--busy: must be >= 0, got {args.busy}")
     if args.period > 0.1:
         raise InputError(f"--period: {args.period} s is not a servo period (<= 0.1 s)")
+    _cpu(args.cpu)
+    non_negative("--switch-interval", args.switch_interval)
+    _outputs(args)
+    check_memory("--duration", 4 * args.duration / args.period, TICK_BYTES, "tick samples",
+                 hint=f"{args.duration:g} s per scenario at {args.period:g} s")
 
     def progress(msg: str) -> None:
         if not args.quiet:
@@ -86,13 +127,28 @@ def run_daemon(args: argparse.Namespace) -> int:
 
     from servo_rt.daemon import bench_daemon as bd
 
-    if not 0 <= args.priority <= 99 or not 0 <= args.plant_priority <= 99:
-        raise InputError(f"--priority/--plant-priority: must be 0..99, got {args.priority}/"
-                         f"{args.plant_priority}")
+    int_range("--priority", args.priority, 0, 99)
+    int_range("--plant-priority", args.plant_priority, 0, 99)
     if args.period > 0.1:
         raise InputError(f"--period: {args.period} s is not a servo period (<= 0.1 s)")
-    if args.idle < 0:
-        raise InputError(f"--idle: must be >= 0 s, got {args.idle}")
+    non_negative("--idle", args.idle)
+    _cpu(args.cpu)
+    _outputs(args)
+    paths = _paths(args.path)
+    for name in paths:
+        if name not in ("fast", "python"):
+            raise InputError(f"--path: unknown exchange {name!r}{did_you_mean(name, PATHS)} "
+                             f"(one of {', '.join(PATHS)})")
+    if not paths:
+        raise InputError("--path: name at least one exchange (fast, python)")
+    if args.config is not None:
+        from servo_rt.daemon.config import load_config
+
+        load_config(input_file("--config", args.config))
+    baseline = args.baseline if args.baseline is not None else args.duration
+    check_memory("--duration", len(paths) * (args.idle + args.duration + 60) / args.period
+                 + 2 * baseline / args.period, DAEMON_TICK_BYTES, "tick samples",
+                 hint=f"{args.duration:g} s at {args.period:g} s")
     if bd.needs_netns(args.config) and not bd.in_private_netns():
         if args.in_netns:
             raise InputError("bench daemon: still not in a private network namespace after "
@@ -111,13 +167,11 @@ def run_daemon(args: argparse.Namespace) -> int:
         if not args.quiet:
             print(f"bench daemon: {msg}", file=sys.stderr, flush=True)
 
-    if args.samples is not None and args.samples.suffix != ".npz":
-        raise InputError(f"--samples: {args.samples} must end in .npz")
     report = bd.run_session(args.period, args.duration, baseline_s=args.baseline,
                             idle_s=args.idle, priority=args.priority, cpu=args.cpu,
                             plant_priority=args.plant_priority, status_hz=args.status_hz,
                             config=args.config, cyclictest=not args.no_cyclictest,
-                            paths=_paths(args.path), progress=progress)
+                            paths=paths, progress=progress)
     if args.samples is not None:
         report.write_samples(args.samples)
         print(f"wrote {args.samples}", file=sys.stderr)
@@ -147,8 +201,7 @@ def _emit(report: Any, args: argparse.Namespace, name: str) -> int:
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("bench", help="benchmarks of this machine (loop jitter, daemon jitter)",
                        description=__doc__.splitlines()[0])
-    bsub = p.add_subparsers(dest="bench", metavar="WHAT")
-    p.set_defaults(func=lambda a: (p.print_help(), 2)[1])
+    bsub = p.add_subparsers(dest="bench", metavar="WHAT", required=True)
     lp = bsub.add_parser("loop", help="loop latency: bare C vs Python loop thread vs cyclictest",
                          description=__doc__)
     lp.add_argument("--period", type=_positive(float, "--period"), default=0.0005,

@@ -17,12 +17,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 from pathlib import Path
 from typing import Any
 
 from servo_rt.errors import InputError
+from servo_rt.inputs import input_file, positive, read_text
 
 _NULLS = ("", "null", "none", "-", "?")
 
@@ -37,9 +39,12 @@ def parse_waypoint_arg(text: str, where: str) -> dict[str, Any]:
                 raise InputError(f"{where}: {name} is required")
             return None
         try:
-            return float(s)
+            v = float(s)
         except ValueError:
             raise InputError(f"{where}: {name}: not a number: {s!r}") from None
+        if not math.isfinite(v):
+            raise InputError(f"{where}: {name}: must be finite, got {s!r}")
+        return v
 
     if ":" in text and "," not in text:
         q, _, T = text.partition(":")
@@ -55,9 +60,7 @@ def _waypoints(args: argparse.Namespace) -> list[Any]:
     wps: list[Any] = []
     if args.file:
         try:
-            data = json.loads(Path(args.file).read_text())
-        except OSError as exc:
-            raise InputError(f"--file {args.file}: {exc.strerror}") from None
+            data = json.loads(read_text(args.file, "--file"))
         except json.JSONDecodeError as exc:
             raise InputError(f"--file {args.file}: line {exc.lineno}: {exc.msg}") from None
         if isinstance(data, dict) and "waypoints" in data:
@@ -74,11 +77,15 @@ def _waypoints(args: argparse.Namespace) -> list[Any]:
 
 def socket_path(args: argparse.Namespace) -> str:
     if args.socket:
-        return str(args.socket)
+        sock = str(args.socket)
+        if len(sock.encode()) > 107:
+            raise InputError(f"--socket {sock}: path longer than a Unix socket allows "
+                             "(107 bytes)")
+        return sock
     if args.config:
         from servo_rt.daemon.config import load_config
 
-        return load_config(args.config).control.socket
+        return load_config(input_file("--config", args.config)).control.socket
     from servo_rt.daemon.client import DEFAULT_SOCKET_ENV
     from servo_rt.daemon.config import DEFAULT_SOCKET
 
@@ -113,9 +120,31 @@ def _move_options(args: argparse.Namespace) -> dict[str, Any]:
     return opts
 
 
+def check(args: argparse.Namespace) -> list[Any] | None:
+    """The options of ``servo-rt ctl``, checked before the socket is opened; the waypoints of
+    move/append."""
+    positive("--timeout", args.timeout)
+    cmd = args.ctl
+    if cmd == "subscribe":
+        if args.decimation < 1:
+            raise InputError(f"--decimation: must be >= 1 (every n-th tick), got "
+                             f"{args.decimation}")
+        if args.count < 0:
+            raise InputError(f"--count: must be >= 0 (0: no limit), got {args.count}")
+        positive("--idle", args.idle)
+        if args.fields is not None and not all(f.strip() for f in args.fields.split(",")):
+            raise InputError(f"--fields: empty field name in {args.fields!r}")
+    if cmd == "raw" and not args.line.strip():
+        raise InputError("line: empty request (a JSON object, e.g. '{\"cmd\": \"ping\"}')")
+    if cmd == "move" and args.accel is not None:
+        positive("--accel", args.accel, "rad/s^2")
+    return _waypoints(args) if cmd in ("move", "append") else None
+
+
 def run(args: argparse.Namespace) -> int:
     from servo_rt.daemon.client import ControlClient, ControlError
 
+    waypoints = check(args)
     path = socket_path(args)
     try:
         with ControlClient(path, timeout=args.timeout) as c:
@@ -141,7 +170,7 @@ def run(args: argparse.Namespace) -> int:
                         print(f"servo-rt ctl: {ev['dropped']} samples dropped", file=sys.stderr)
                 return 0
             if cmd in ("move", "append"):
-                result = c.request(cmd, axis=args.axis, waypoints=_waypoints(args),
+                result = c.request(cmd, axis=args.axis, waypoints=waypoints,
                                    **_move_options(args))
             elif cmd == "status":
                 result = c.status()

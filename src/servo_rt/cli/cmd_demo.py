@@ -10,6 +10,8 @@ from pathlib import Path
 import numpy as np
 
 from servo_rt.core import sample
+from servo_rt.errors import InputError
+from servo_rt.inputs import check_memory, int_range, output_dir, positive
 from servo_rt.planner import SegmentTable, plan_pvt, plan_septic
 from servo_rt.planner.csvio import read_waypoints
 
@@ -72,6 +74,31 @@ def offline_section(out: Path) -> list[str]:
     return lines
 
 
+#: the default output folder (made with its parents; a given --out needs its parent)
+DEFAULT_OUT = "out/demo"
+
+
+def check(args: argparse.Namespace) -> Path:
+    """The options of ``servo-rt demo``, checked before anything runs; the output folder."""
+    positive("--dt", args.dt)
+    span = read_waypoints_span()
+    # the planner section samples two plans; per sample: t and five states, sample()'s copy
+    check_memory(f"--dt {args.dt:g}", 2 * (span / args.dt + 2), 3 * 6 * 8, "samples",
+                 hint=f"{span:g} s of trajectory; use a larger --dt")
+    int_range("--rt-priority", args.rt_priority, 0, 99)
+    if not args.channel:
+        raise InputError("--channel: must name a SocketCAN interface, e.g. vcan0")
+    if args.out is None:
+        return Path(DEFAULT_OUT).resolve()
+    return output_dir("--out", args.out).resolve()
+
+
+def read_waypoints_span() -> float:
+    """s from the first to the last of the paper's nine points."""
+    wps = read_waypoints(nine_points_path())[""]
+    return float(sum(w.T or 0.0 for w in wps[:-1]))
+
+
 def run(args: argparse.Namespace) -> int:
     import subprocess
     import time
@@ -79,8 +106,8 @@ def run(args: argparse.Namespace) -> int:
     from servo_rt.demo.bus import choose_bus
 
     t0 = time.monotonic()
-    out = Path(args.out).resolve()
-    out.mkdir(parents=True, exist_ok=True)
+    out = check(args)
+    out.mkdir(parents=args.out is None, exist_ok=True)
     for line in planner_section(out, args.dt):
         print(line)
     print()
@@ -130,8 +157,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                        "needs root), and print the residual vibration beside the offline "
                        "simulator's. Exit status 0 on success, 1 if the run failed, 3 if no "
                        "virtual bus is available.")
-    p.add_argument("--out", default="out/demo", help="folder for plots, logs and the JSON "
-                   "report (default out/demo)")
+    p.add_argument("--out", default=None, help="folder for plots, logs and the JSON "
+                   f"report (default {DEFAULT_OUT}; a given folder's parent must exist)")
     p.add_argument("--dt", type=float, default=0.0005, help="sampling period of the planner "
                    "section in s (0.0005)")
     p.add_argument("--bus", choices=("auto", "vcan", "netns"), default="auto",

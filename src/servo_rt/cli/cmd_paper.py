@@ -3,7 +3,10 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 from pathlib import Path
+
+from servo_rt.inputs import PLOT_HINT, output_dir
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -21,10 +24,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from servo_rt.plotting import pyplot_or_none
+
+    output_dir("--out", args.out)   # made (one level) when the JSON is written
+    plots = not args.no_plots and pyplot_or_none() is not None
     if args.figure == "fig5":
         from servo_rt.paper import fig5
 
-        data = fig5.run(args.out, plots=not args.no_plots)
+        data = fig5.run(args.out, plots=plots)
         for name in ("pvt", "septic"):
             d = data[name]
             print(f"{name:8s} max|a| {d['max_abs_a']:.4f}  jump a {d['max_jump_a']:.3g}  "
@@ -32,7 +39,7 @@ def run(args: argparse.Namespace) -> int:
     elif args.figure == "fig6":
         from servo_rt.paper import fig6
 
-        data = fig6.run(args.out, plots=not args.no_plots)
+        data = fig6.run(args.out, plots=plots)
         print(f"{'method':26s} {'track rms':>10s} {'track max':>10s} {'resid rms':>10s} "
               f"{'|tau|max':>9s}")
         for name, d in data.items():
@@ -43,7 +50,7 @@ def run(args: argparse.Namespace) -> int:
     else:
         from servo_rt.paper import fig9
 
-        data = fig9.run(args.out, delay=args.delay, plots=not args.no_plots)
+        data = fig9.run(args.out, delay=args.delay, plots=plots)
         print(f"{'method':26s} {'resid rms':>10s} {'resid pk':>9s} {'ratio':>7s} "
               f"{'track rms':>10s} {'track max':>10s} {'|tau|max':>9s} {'+time':>7s} "
               f"{'FF step':>9s}")
@@ -57,6 +64,8 @@ def run(args: argparse.Namespace) -> int:
                   f"{d['tracking_rms']:10.4g} {d['tracking_max']:10.4g} "
                   f"{d['max_abs_torque']:9.3f} {d['added_move_time']:7.4f} "
                   f"{'-' if step is None else format(step, '.2e'):>9s}")
-    print(f"wrote {args.out}/{args.figure}.json" + ("" if args.no_plots else
-                                                   f" and {args.figure}.png"))
+    print(f"wrote {args.out}/{args.figure}.json" + (f" and {args.figure}.png" if plots else ""))
+    if not plots and not args.no_plots:
+        print(f"servo-rt paper: no {args.figure}.png: matplotlib is not installed ({PLOT_HINT})",
+              file=sys.stderr)
     return 0

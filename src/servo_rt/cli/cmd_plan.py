@@ -10,6 +10,15 @@ import numpy as np
 
 from servo_rt.core import FeedForward, sample
 from servo_rt.errors import InputError
+from servo_rt.inputs import (
+    PLOT_HINT,
+    PLOT_SUFFIXES,
+    check_disk,
+    check_memory,
+    input_file,
+    output_file,
+    positive,
+)
 from servo_rt.planner import SegmentTable, plan_pvt, plan_septic
 from servo_rt.planner.csvio import read_waypoints, write_csv_atomic
 
@@ -69,11 +78,37 @@ def trajectory_table(tables: dict[str, SegmentTable], dt: float,
     return header, np.column_stack(cols)
 
 
+#: what one sample of one joint costs while the table is built: the five states, sample()'s
+#: copy of them and the column_stack copy of the output row (float64)
+SAMPLE_BYTES_PER_JOINT = 3 * 6 * 8
+#: characters of one value in the CSV (%.17g and the comma)
+CSV_CHARS_PER_VALUE = 24
+
+
 def run(args: argparse.Namespace) -> int:
-    if not (math.isfinite(args.dt) and args.dt > 0):
-        raise InputError(f"--dt: must be > 0 s, got {args.dt}")
+    # every argument and path before any work: nothing is written unless all are good
+    positive("--dt", args.dt)
     ff = parse_ff(args.ff) if args.ff else None
-    tables = plan_file(Path(args.waypoints), args.method)
+    waypoints = input_file("", args.waypoints)
+    if args.out:
+        output_file("--out", args.out, (".csv",))
+    if args.segments:
+        output_file("--segments", args.segments, (".csv",))
+    plot = bool(args.plot)
+    if args.plot:
+        from servo_rt.plotting import pyplot_or_none
+
+        output_file("--plot", args.plot, PLOT_SUFFIXES)
+        plot = pyplot_or_none() is not None
+    tables = plan_file(waypoints, args.method)
+    first = next(iter(tables.values()))
+    n = (first.t_end - first.t_start) / args.dt + 2
+    cols = 1 + len(tables) * (6 + (ff is not None))
+    check_memory(f"--dt {args.dt:g}", n, 8 + len(tables) * SAMPLE_BYTES_PER_JOINT,
+                 "samples", hint=f"{first.t_end - first.t_start:g} s of trajectory; "
+                 "use a larger --dt")
+    if args.out:
+        check_disk("--out", Path(args.out), n * cols * CSV_CHARS_PER_VALUE)
     header, rows = trajectory_table(tables, args.dt, ff)
     if args.out:
         write_csv_atomic(args.out, header, rows)
@@ -88,11 +123,14 @@ def run(args: argparse.Namespace) -> int:
             for i, tab in enumerate(tables.values())
         ])
         write_csv_atomic(args.segments, seg_header, seg_rows)
-    if args.plot:
+    if args.plot and plot:
         from servo_rt.plotting import plot_trajectories
 
         plot_trajectories([(args.method, header, rows)], Path(args.plot),
                           title=f"{args.waypoints} ({args.method})")
+    elif args.plot:
+        print(f"servo-rt plan: no plot {args.plot}: matplotlib is not installed ({PLOT_HINT})",
+              file=sys.stderr)
     if args.out:
         durations = ", ".join(f"{j or 'axis'}: {len(t)} segments, {t.t_end - t.t_start:g} s"
                               for j, t in tables.items())

@@ -8,17 +8,30 @@ import sys
 from pathlib import Path
 
 from servo_rt.errors import InputError
+from servo_rt.inputs import PLOT_SUFFIXES, input_file, output_file
 from servo_rt.planner.csvio import read_trajectory
 
 
 def run(args: argparse.Namespace) -> int:
-    from servo_rt.plotting import is_recording, load_recording, plot_recordings, plot_trajectories
+    from servo_rt.plotting import (
+        is_recording,
+        load_recording,
+        plot_recordings,
+        plot_trajectories,
+        pyplot,
+    )
 
     labels = args.label or []
     if labels and len(labels) != len(args.csv):
         raise InputError(f"--label: given {len(labels)} times for {len(args.csv)} files")
-    kinds = [is_recording(p) for p in args.csv]
+    for p in args.csv:
+        input_file("", p)
     out = Path(args.out) if args.out else Path(args.csv[0]).with_suffix(".png")
+    output_file("--out" if args.out else "output (the first file with .png)", out,
+                PLOT_SUFFIXES)
+    if any(out.resolve() == Path(p).resolve() for p in args.csv):
+        raise InputError(f"--out {out}: is one of the input files")
+    kinds = [is_recording(p) for p in args.csv]
     if any(kinds):
         if not all(kinds):
             traj = args.csv[kinds.index(False)]
@@ -26,12 +39,14 @@ def run(args: argparse.Namespace) -> int:
                              f"(plot them separately)")
         runs = [(labels[i] if labels else Path(p).stem, load_recording(p))
                 for i, p in enumerate(args.csv)]
+        pyplot()  # InputError with the pip command when matplotlib is missing
         plot_recordings(runs, out, title=args.title or "")
     else:
         curves = []
         for i, path in enumerate(args.csv):
             header, rows = read_trajectory(path)
             curves.append((labels[i] if labels else Path(path).stem, header, rows))
+        pyplot()
         plot_trajectories(curves, out, title=args.title or "")
     print(f"wrote {out}", file=sys.stderr)
     return 0
@@ -47,6 +62,6 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="trajectory CSV files (header t,q,v,a,j,s[,tau_ff]) or daemon "
                    "recordings (.npz, or .csv with the recorder's header)")
     p.add_argument("--label", action="append", help="legend label per file (repeat)")
-    p.add_argument("--out", help="PNG file (default: first file with .png)")
+    p.add_argument("--out", help="PNG (or .pdf, .svg) file (default: first file with .png)")
     p.add_argument("--title", help="figure title")
     p.set_defaults(func=run)

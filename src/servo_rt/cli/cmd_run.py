@@ -4,28 +4,58 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
+from typing import TYPE_CHECKING
 
 from servo_rt.errors import InputError
+from servo_rt.inputs import input_file, output_file, positive
+
+if TYPE_CHECKING:
+    from servo_rt.daemon.config import DaemonConfig
+
+#: the recorder's formats (servo_rt.daemon.recorder)
+RECORD_SUFFIXES = (".npz", ".csv")
 
 log = logging.getLogger("servo_rt.daemon")
 
 
+def check(args: argparse.Namespace) -> DaemonConfig:
+    """Everything ``servo-rt run`` is given, checked before the bus is opened: the options,
+    the configuration file and the recording's path; the configuration to run."""
+    from dataclasses import replace
+
+    from servo_rt.daemon.config import example_config_path, load_config
+
+    positive("--boot-timeout", args.boot_timeout)
+    if args.record is not None:
+        output_file("--record", args.record, RECORD_SUFFIXES)
+    if args.socket is not None and not args.socket:
+        raise InputError("--socket: must be a path")
+    if args.socket is not None and len(args.socket.encode()) > 107:
+        raise InputError(f"--socket {args.socket}: path longer than a Unix socket allows "
+                         "(107 bytes)")
+    path = args.config or str(example_config_path())
+    cfg = load_config(input_file("--config" if args.config else "", path))
+    if len(cfg.axes) != 1:
+        raise InputError(f"{cfg.source}: axes: servo-rt run drives one axis per process "
+                         f"(found {len(cfg.axes)}); run one daemon per axis")
+    if args.record is None and cfg.telemetry.file:
+        output_file(f"{cfg.source}: telemetry.file", cfg.telemetry.file, RECORD_SUFFIXES)
+    if args.socket:
+        cfg = replace(cfg, control=replace(cfg.control, socket=args.socket))
+    return cfg
+
+
 def run(args: argparse.Namespace) -> int:
+    cfg = check(args)
+    path = cfg.source
     logging.basicConfig(level=getattr(logging, args.log_level.upper()), stream=sys.stdout,
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     from servo_rt.bus import open_bus
     from servo_rt.canopen.master import MasterError
-    from servo_rt.daemon.config import example_config_path, load_config
     from servo_rt.daemon.runtime import Daemon, install_signal_handlers
     from servo_rt.daemon.sdnotify import SdNotifier
     from servo_rt.daemon.server import ControlServer
 
-    path = args.config or str(example_config_path())
-    cfg = load_config(path)
-    if args.socket:
-        from dataclasses import replace
-
-        cfg = replace(cfg, control=replace(cfg.control, socket=args.socket))
     bus = open_bus(cfg.bus.bus_config())
     notifier = SdNotifier()
     daemon = Daemon(cfg, bus, record=args.record)

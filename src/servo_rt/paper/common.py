@@ -47,11 +47,9 @@ def write_json(path: Path, data: dict[str, Any]) -> None:
     jsonreport.write_json(path, data)
 
 
-def pyplot():
-    """matplotlib.pyplot on the non-interactive Agg backend."""
-    import matplotlib
+def pyplot() -> Any:
+    """matplotlib.pyplot on the non-interactive Agg backend (InputError with the pip command
+    if matplotlib is not installed: servo_rt.plotting)."""
+    from servo_rt.plotting import pyplot as plt
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
+    return plt()

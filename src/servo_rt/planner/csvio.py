@@ -16,6 +16,7 @@ Output: ``t,q,v,a,j,s`` (s = snap, rad/s^4) for one joint, or ``t`` followed by
 from __future__ import annotations
 
 import csv
+import io
 import math
 import os
 import re
@@ -26,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from servo_rt.errors import InputError
+from servo_rt.inputs import read_text
 from servo_rt.planner.waypoints import Waypoint
 
 FIELDS = ("q", "v", "a", "j")
@@ -49,10 +51,7 @@ def _cell(text: str, where: str) -> float | None:
 def read_waypoints(path: str | Path) -> dict[str, list[Waypoint]]:
     """Waypoints per joint; a one-joint file gives the joint name ''."""
     path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise InputError(f"{path}: cannot read: {exc.strerror}") from None
+    text = read_text(path)
     rows = list(csv.reader(text.splitlines()))
     rows = [r for r in rows if any(c.strip() for c in r)]
     if not rows:
@@ -122,15 +121,35 @@ def write_csv_atomic(path: str | Path, header: Sequence[str], table: np.ndarray)
 def read_trajectory(path: str | Path) -> tuple[list[str], np.ndarray]:
     """A trajectory CSV written by ``servo-rt plan`` (header, rows)."""
     path = Path(path)
-    try:
-        with open(path, newline="") as fh:
-            header = next(csv.reader(fh))
-    except (OSError, StopIteration) as exc:
-        raise InputError(f"{path}: cannot read a header: {exc}") from None
-    try:
-        data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
-    except ValueError as exc:
-        raise InputError(f"{path}: not a numeric table: {exc}") from None
+    lines = read_text(path).splitlines()
+    if not lines or not lines[0].strip():
+        raise InputError(f"{path}: empty file (need a header t,q,v,a,j,s)")
+    header = [h.strip() for h in next(csv.reader(lines[:1]))]
     if "t" not in header:
-        raise InputError(f"{path}: missing column 't'")
-    return [h.strip() for h in header], data
+        raise InputError(f"{path}: missing column 't' (a trajectory CSV of servo-rt plan has "
+                         "the header t,q,v,a,j,s)")
+    if len(lines) < 2:
+        raise InputError(f"{path}: no rows after the header")
+    try:
+        data = np.loadtxt(io.StringIO("\n".join(lines[1:])), delimiter=",", ndmin=2)
+    except ValueError:
+        raise _bad_cell(path, header, lines) from None
+    if data.shape[1] != len(header):
+        raise _bad_cell(path, header, lines)
+    return header, data
+
+
+def _bad_cell(path: Path, header: list[str], lines: list[str]) -> InputError:
+    """The first row or cell of a trajectory CSV that is not a number, by name."""
+    for r, line in enumerate(lines[1:], start=1):
+        cells = line.split(",")
+        if len(cells) != len(header):
+            return InputError(f"{path} row {r}: has {len(cells)} cells, the header has "
+                              f"{len(header)}")
+        for name, cell in zip(header, cells, strict=True):
+            try:
+                float(cell)
+            except ValueError:
+                return InputError(f"{path} row {r}, column {name}: not a number: "
+                                  f"{cell.strip()!r}")
+    return InputError(f"{path}: not a numeric table")
