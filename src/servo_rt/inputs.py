@@ -100,11 +100,11 @@ def output_file(where: str, path: str | os.PathLike[str],
     label = f"{where} {p}" if where else str(p)
     if not p.name or str(path).endswith(os.sep):
         raise InputError(f"{label}: expected a file name, got a folder")
+    if p.is_dir():
+        raise InputError(f"{label}: is a folder, not a file")
     if suffixes is not None and p.suffix not in suffixes:
         raise InputError(f"{label}: unsupported file type {p.suffix or '(no suffix)'!r} "
                          f"(use {' or '.join(suffixes)})")
-    if p.is_dir():
-        raise InputError(f"{label}: is a folder, not a file")
     parent = p.parent
     if not parent.is_dir():
         what = "is not a folder" if parent.exists() else "does not exist"

@@ -41,9 +41,9 @@ def _positive(kind: type, what: str) -> Callable[[str], Any]:
         try:
             v = kind(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"{what}: not a number: {text!r}") from None
+            raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
         if not (math.isfinite(v) and v > 0):
-            raise argparse.ArgumentTypeError(f"{what}: must be a finite number > 0, got {text}")
+            raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text}")
         return v
     return conv
 
