@@ -95,8 +95,11 @@ def inside(out: Path, cycles: int) -> int:
     peer.wait(5)
     result["echo"] = {**_pct(rtt), "lost": lost}
     # 2. CANopen: SYNC -> TPDO1+2(+3) -> RPDO with the simulated drive process
+    from servo_rt.drive.config import bare_drive_config_path
+
     plant = subprocess.Popen([sys.executable, "-m", "servo_rt.cli.main", "plant",
-                              "--interface", "udp_multicast", "--channel", GROUP])
+                              "--interface", "udp_multicast", "--channel", GROUP,
+                              "--config", str(bare_drive_config_path())])
     try:
         m = Master(bus, 1).open()
         time.sleep(0.5)

@@ -105,3 +105,9 @@ def example_plant_config_path() -> Path:
     """The simulated drive of the daemon's example (``servo_rt/data/plant-sim.toml``, the
     counterpart of ``axis-sim.toml``): what ``servo-rt plant`` runs without ``--config``."""
     return Path(__file__).resolve().parents[1] / "data" / "plant-sim.toml"
+
+
+def bare_drive_config_path() -> Path:
+    """The bare drive (``servo_rt/data/drive-bare.toml``: the defaults of
+    :class:`DriveConfig` around the rigid stand-in), for ``servo-rt plant --config``."""
+    return Path(__file__).resolve().parents[1] / "data" / "drive-bare.toml"

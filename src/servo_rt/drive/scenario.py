@@ -88,13 +88,16 @@ class CstMove:
 def plant_argv(interface: str, channel: str, log: str | Path, node_id: int = 1,
                config: str | Path | None = None) -> list[str]:
     """``servo-rt plant ...`` with the console script beside this Python (a venv), else
-    ``python -m servo_rt.cli.main plant ...`` (the same code)."""
+    ``python -m servo_rt.cli.main plant ...`` (the same code); ``config`` None: the bare
+    drive (data/drive-bare.toml: 16384 counts, 1:100, a rigid inertia), which this
+    scenario's figures assume (``servo-rt plant`` alone runs the daemon example's drive)."""
+    from servo_rt.drive.config import bare_drive_config_path
+
     script = Path(sys.executable).parent / "servo-rt"
     head = [str(script)] if script.is_file() else [sys.executable, "-m", "servo_rt.cli.main"]
     argv = [*head, "plant", "--interface", interface, "--channel", channel,
             "--node-id", str(node_id), "--log", str(log)]
-    if config is not None:
-        argv += ["--config", str(config)]
+    argv += ["--config", str(config if config is not None else bare_drive_config_path())]
     return argv
 
 
