@@ -106,6 +106,7 @@ def test_ctl_move_options_reach_the_daemon(sockdir, capsys):
         assert main(["ctl", "--socket", path, "append", "--more", "1:0.5"]) == 0
         assert fake.last_options.get("more") is True and "feedforward" not in fake.last_options
     capsys.readouterr()
-    with pytest.raises(SystemExit) as e:                   # argparse: exit 2, names the choice
-        main(["ctl", "--socket", path, "move", "--profile", "scurve", "1:0.5"])
-    assert e.value.code == 2 and "invalid choice: 'scurve'" in capsys.readouterr().err
+    # argparse: exit 2, one line that names the choice
+    assert main(["ctl", "--socket", path, "move", "--profile", "scurve", "1:0.5"]) == 2
+    err = capsys.readouterr().err
+    assert "invalid choice: 'scurve'" in err and err.count("\n") == 1
