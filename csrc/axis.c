@@ -21,6 +21,21 @@ int srt_axis_init(srt_axis *ax, const srt_pid_params *pid, const srt_ff *ff, int
     return SRT_OK;
 }
 
+int srt_axis_set_friction(srt_axis *ax, const srt_friction *f)
+{
+    if (!ax) return SRT_E_ARG;
+    const int rc = srt_friction_check(f);
+    if (rc != SRT_OK) return rc;
+    ax->fric = *f;
+    return SRT_OK;
+}
+
+double srt_axis_friction(const srt_axis *ax, const srt_state *r)
+{
+    if (!ax->fric.enabled) return 0.0;
+    return srt_friction_torque(&ax->fric, r->v + ax->ff.r2 * r->j + ax->ff.r1 * r->a);
+}
+
 int srt_axis_tick(srt_axis *ax, double t, double measured, srt_tick_out *out)
 {
     if (!ax || !out || !isfinite(t) || !isfinite(measured)) return SRT_E_ARG;
@@ -31,6 +46,8 @@ int srt_axis_tick(srt_axis *ax, double t, double measured, srt_tick_out *out)
     if (ax->ref_mode == SRT_REF_MOTOR) out->q_cmp += ax->ff.r2 * r->a + ax->ff.r1 * r->v;
     out->error = out->q_cmp - measured;
     out->tau_ff = ax->ff_enabled ? srt_ff_torque(&ax->ff, r) : 0.0;
+    out->tau_fric = srt_axis_friction(ax, r);
+    out->tau_ff += out->tau_fric;
     out->tau = srt_pid_update(&ax->pid, out->error, out->tau_ff, &out->tau_p, &out->tau_i, &out->tau_d);
     out->saturated = ax->pid.saturated;
     out->status = st;

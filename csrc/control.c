@@ -97,3 +97,18 @@ double srt_pid_update(srt_pid *pid, double e, double ff, double *p_term, double 
     if (d_term) *d_term = td;
     return us;
 }
+
+int srt_friction_check(const srt_friction *f)
+{
+    if (!f) return SRT_E_ARG;
+    if (f->enabled != 0 && f->enabled != 1) return SRT_E_ARG;
+    if (!isfinite(f->tau_c) || !isfinite(f->v_eps) || !isfinite(f->b)) return SRT_E_ARG;
+    if (f->tau_c < 0.0 || !(f->v_eps > 0.0) || f->b < 0.0) return SRT_E_ARG;
+    return SRT_OK;
+}
+
+double srt_friction_torque(const srt_friction *f, double v)
+{
+    if (!f->enabled) return 0.0;
+    return f->tau_c * tanh(v / f->v_eps) + f->b * v;
+}

@@ -49,3 +49,19 @@ void srt_pid_reset(srt_pid *pid);
 /* One PID step with error e (rad) and feed-forward ff (N*m); returns the saturated
  * command in N*m; the split is written to *p_term, *i_term, *d_term if not NULL. */
 double srt_pid_update(srt_pid *pid, double e, double ff, double *p_term, double *i_term, double *d_term);
+
+/* Friction feed-forward (motor side):
+ *   tau_fric = tau_c * tanh(v / v_eps) + b * v        (N*m)
+ * v = motor velocity consistent with the reference (rad/s), see srt_axis_tick.
+ * Off (enabled = 0) after srt_axis_init; srt_axis_set_friction switches it on. */
+typedef struct srt_friction {
+    int32_t enabled;    /* 0/1 */
+    double tau_c;       /* N*m        Coulomb friction, >= 0 */
+    double v_eps;       /* rad/s      smoothing velocity of the Coulomb term, > 0 */
+    double b;           /* N*m*s/rad  viscous friction, >= 0 */
+} srt_friction;
+
+/* Validates f (finite, tau_c >= 0, v_eps > 0, b >= 0, enabled 0/1): SRT_OK or SRT_E_ARG. */
+int srt_friction_check(const srt_friction *f);
+/* tau_fric at velocity v (rad/s); 0 when disabled. */
+double srt_friction_torque(const srt_friction *f, double v);

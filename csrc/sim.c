@@ -22,6 +22,8 @@ static int tick_gravity(srt_axis *ax, const srt_sim_cfg *cfg, double t, double m
         out->q_cmp += ax->ff.r2 * r->a + ax->ff.r1 * r->v + cfg->grav_shift * g;
     out->error = out->q_cmp - measured;
     out->tau_ff = ax->ff_enabled ? srt_ff_torque(&ax->ff, r) + cfg->grav_tau * g : 0.0;
+    out->tau_fric = srt_axis_friction(ax, r);
+    out->tau_ff += out->tau_fric;
     out->tau = srt_pid_update(&ax->pid, out->error, out->tau_ff, &out->tau_p, &out->tau_i,
                               &out->tau_d);
     out->saturated = ax->pid.saturated;

@@ -17,8 +17,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "sim", help="simulate the closed loop offline",
         description="Closed-loop simulation: C axis tick (segments -> FF -> PID) against a "
                     "C plant at the control period. Plant parameters and PID gains from a "
-                    "TOML file ([plant] model/substeps/[plant.params], [pid]); defaults "
-                    "in docs/plant.md.")
+                    "TOML file ([plant] model/substeps/[plant.params], [pid], optional "
+                    "[feedforward] J1/J2/b1/b2/k and [friction] enabled/tau_c/v_eps/b, as "
+                    "`servo-rt tune` writes them); defaults in docs/plant.md.")
     p.add_argument("--config", type=Path, help="TOML file with [plant] (and optional [pid])")
     p.add_argument("--plant", choices=("two_mass", "spong", "hd_arm"), default=None,
                    help="plant model when no --config is given (default hd_arm)")
@@ -44,7 +45,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from servo_rt.plant import PARAM_CLASSES, HdArmParams
     from servo_rt.plant.config import load_toml, plant_from_table
-    from servo_rt.sim.scenario import default_pid, pid_from_table, run_scenario
+    from servo_rt.core import FeedForward, FrictionFF
+    from servo_rt.sim.scenario import (default_pid, feedforward_from_table, friction_from_table,
+                                       pid_from_table, run_scenario)
+
+    friction: FrictionFF | None = None
+    feedforward: FeedForward | None = None
 
     if args.config is not None:
         if args.plant is not None:
@@ -54,11 +60,15 @@ def run(args: argparse.Namespace) -> int:
         pid = default_pid(params)
         for key in doc:
             # [drive]: the simulated drive's CAN objects (servo-rt plant), not used here
-            if key not in ("plant", "pid", "drive"):
+            if key not in ("plant", "pid", "drive", "friction", "feedforward", "tune"):
                 raise InputError(f"{args.config}: unknown table [{key}] (valid: plant, pid, "
-                                 "drive)")
+                                 "feedforward, friction, drive, tune)")
         if "pid" in doc:
             pid = pid_from_table(doc["pid"], str(args.config), pid)
+        if "friction" in doc:
+            friction = friction_from_table(doc["friction"], str(args.config))
+        if "feedforward" in doc:
+            feedforward = feedforward_from_table(doc["feedforward"], str(args.config), params)
     else:
         params = PARAM_CLASSES[args.plant or "hd_arm"]()
         substeps = 4
@@ -68,7 +78,8 @@ def run(args: argparse.Namespace) -> int:
     move_time = args.time if args.time is not None else (0.82 if hd else 4.0)
     table, res = run_scenario(params, substeps=substeps, method=args.method, distance=distance,
                               move_time=move_time, ff=args.ff, ref_mode=args.ref_mode,
-                              delay=args.delay, duration=args.duration, pid=pid)
+                              delay=args.delay, duration=args.duration, pid=pid,
+                              friction=friction, feedforward=feedforward)
     end = table.t_end
     after = res.t >= end
     err = res.tracking_error

@@ -5,7 +5,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from servo_rt.core.control import FeedForward, PidParams
+from servo_rt.core.control import FeedForward, FrictionFF, PidParams
 from servo_rt.core.ffi import check, ffi, lib
 from servo_rt.core.queue import push_table
 from servo_rt.planner.segments import SegmentTable
@@ -21,13 +21,14 @@ class TickResult:
     ref: tuple[float, float, float, float, float]
     q_cmp: float
     error: float
-    tau_ff: float
+    tau_ff: float        # N*m, including tau_fric
     tau_p: float
     tau_i: float
     tau_d: float
     tau: float
     saturated: bool
     depth: int
+    tau_fric: float = 0.0  # N*m, friction feed-forward (part of tau_ff)
 
 
 class Axis:
@@ -35,11 +36,13 @@ class Axis:
 
     ``ref_mode="load"``: the PID compares the measurement with the load reference;
     ``"motor"``: with theta1_ref = theta2 + r2*theta2'' + r1*theta2' from the
-    feed-forward's physical model.
+    feed-forward's physical model.  ``friction``: the friction feed-forward
+    (:class:`FrictionFF`, off by default; :meth:`set_friction` changes it later).
     """
 
     def __init__(self, pid: PidParams, ff: FeedForward | None = None, *, ff_enabled: bool = True,
-                 ref_mode: str = "load", t0: float = 0.0, q0: float = 0.0) -> None:
+                 ref_mode: str = "load", t0: float = 0.0, q0: float = 0.0,
+                 friction: FrictionFF | None = None) -> None:
         if ref_mode not in ("load", "motor"):
             raise ValueError("ref_mode must be 'load' or 'motor'")
         self._ff = ff if ff is not None else FeedForward.from_gains(0.0, 0.0, 0.0, 0.0)
@@ -50,6 +53,9 @@ class Axis:
         mode = lib.SRT_REF_MOTOR if ref_mode == "motor" else lib.SRT_REF_LOAD
         check("srt_axis_init", lib.srt_axis_init(self._c, pid.to_c(), self._ff.cdata,
                                                  int(ff_enabled and ff is not None), mode, t0, st))
+        self._friction = FrictionFF()
+        if friction is not None:
+            self.set_friction(friction)
 
     @property
     def cdata(self):
@@ -62,6 +68,15 @@ class Axis:
     @property
     def feedforward(self) -> FeedForward:
         return self._ff
+
+    @property
+    def friction(self) -> FrictionFF:
+        return self._friction
+
+    def set_friction(self, friction: FrictionFF) -> None:
+        """Set the friction feed-forward (srt_axis_set_friction); takes effect next tick."""
+        check("srt_axis_set_friction", lib.srt_axis_set_friction(self._c, friction.to_c()))
+        self._friction = friction
 
     @property
     def depth(self) -> int:
@@ -103,7 +118,7 @@ class Axis:
         r = o.ref
         return TickResult(STATUS_NAMES.get(o.status, str(o.status)), (r.q, r.v, r.a, r.j, r.s),
                           o.q_cmp, o.error, o.tau_ff, o.tau_p, o.tau_i, o.tau_d, o.tau,
-                          bool(o.saturated), int(o.depth))
+                          bool(o.saturated), int(o.depth), o.tau_fric)
 
     def bench(self, t0: float, dt: float, n: int) -> float:
         """ns per tick measured inside C over n ticks (consumes the queue)."""

@@ -113,3 +113,50 @@ class PidParams:
         for f in fields(self):
             setattr(p, f.name, getattr(self, f.name))
         return p
+
+
+@dataclass(frozen=True)
+class FrictionFF:
+    """Friction feed-forward (motor side), added to the tick's feed-forward when enabled:
+    tau_fric = tau_c * tanh(v / v_eps) + b * v, v = the motor velocity consistent with the
+    reference (rad/s).  See docs/pid.md.
+
+    ========  ==========  ==========================================================
+    field     unit        meaning
+    ========  ==========  ==========================================================
+    enabled   bool        on/off (default off: the tick is unchanged)
+    tau_c     N*m         Coulomb friction (>= 0)
+    v_eps     rad/s       smoothing velocity of the Coulomb term around zero (> 0)
+    b         N*m*s/rad   viscous friction (>= 0)
+    ========  ==========  ==========================================================
+    """
+
+    enabled: bool = False
+    tau_c: float = 0.0
+    v_eps: float = 1.0
+    b: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.enabled, bool):
+            raise InputError(f"friction.enabled: must be true or false, got {self.enabled!r}")
+        for name, unit in (("tau_c", "N*m"), ("v_eps", "rad/s"), ("b", "N*m*s/rad")):
+            val = getattr(self, name)
+            if isinstance(val, bool) or not isinstance(val, (int, float)) or not math.isfinite(val):
+                raise InputError(f"friction.{name}: must be a finite number ({unit}), got {val!r}")
+            if val < 0 or (name == "v_eps" and val == 0):
+                rule = "> 0" if name == "v_eps" else ">= 0"
+                raise InputError(f"friction.{name}: must be {rule} {unit}, got {val!r}")
+            object.__setattr__(self, name, float(val))
+
+    def to_c(self):
+        f = ffi.new("srt_friction *")
+        f.enabled = 1 if self.enabled else 0
+        f.tau_c, f.v_eps, f.b = self.tau_c, self.v_eps, self.b
+        return f
+
+    def torque(self, v: np.ndarray | float) -> np.ndarray:
+        """tau_fric (N*m) at motor velocity v (rad/s), numpy; zero when disabled."""
+        v = np.asarray(v, dtype=float)
+        if not self.enabled:
+            return np.zeros_like(v)
+        return self.tau_c * np.tanh(v / self.v_eps) + self.b * v

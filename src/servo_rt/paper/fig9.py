@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from servo_rt.core import Axis, FeedForward, PidParams
+from servo_rt.core import Axis, FeedForward, FrictionFF, PidParams
 from servo_rt.paper.common import max_ff_step, peak, pyplot, rms, write_json
 from servo_rt.planner import SegmentTable, from_paper_u, hermite, trapezoid_from_times
 from servo_rt.plant import HdArmParams, Plant
@@ -147,11 +147,13 @@ def methods(params: HdArmParams, pid: PidParams) -> list[Method]:
 
 
 def run_method(m: Method, params: HdArmParams, pid: PidParams, *, delay: int = 0,
-               substeps: int = 4) -> tuple[SimResult, dict[str, float]]:
+               substeps: int = 4, friction: FrictionFF | None = None
+               ) -> tuple[SimResult, dict[str, float]]:
+    """``friction``: the friction feed-forward of the axis (default off)."""
     move = m.table.t_end - m.table.t_start
     duration = move + RESIDUAL_SPAN
     plant = Plant(params, substeps)
-    axis = Axis(pid, m.ff, ff_enabled=m.ff is not None, ref_mode=m.ref_mode)
+    axis = Axis(pid, m.ff, ff_enabled=m.ff is not None, ref_mode=m.ref_mode, friction=friction)
     res = simulate(plant, axis, m.table, duration, delay=delay)
     window = res.t >= move - 1e-12
     err = res.tracking_error

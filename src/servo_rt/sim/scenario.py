@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from servo_rt.core import Axis, FeedForward, PidParams
+from servo_rt.core import Axis, FeedForward, FrictionFF, PidParams
 from servo_rt.errors import InputError
 from servo_rt.planner import SegmentTable, hermite, plan_pvt, plan_septic, trapezoid_from_times
 from servo_rt.plant import HdArmParams, Plant, PlantParams, SpongParams, TwoMassParams
@@ -93,11 +93,51 @@ def trajectory(method: str, distance: float, move_time: float, params: PlantPara
 def run_scenario(params: PlantParams, *, substeps: int = 4, method: str = "septic",
                  distance: float = 162.0, move_time: float = 0.82, ff: bool = True,
                  ref_mode: str = "load", delay: int = 0, duration: float | None = None,
-                 pid: PidParams | None = None) -> tuple[SegmentTable, SimResult]:
+                 pid: PidParams | None = None, friction: FrictionFF | None = None,
+                 feedforward: FeedForward | None = None) -> tuple[SegmentTable, SimResult]:
+    """``feedforward``: the fourth-order FF to use (default: from the plant's own model);
+    ``friction``: the friction feed-forward (default off)."""
     pid = pid or default_pid(params)
     table = trajectory(method, distance, move_time, params, pid)
     plant = Plant(params, substeps)
-    axis = Axis(pid, model_ff(params), ff_enabled=ff, ref_mode=ref_mode)
+    axis = Axis(pid, feedforward or model_ff(params), ff_enabled=ff, ref_mode=ref_mode,
+                friction=friction)
     grav = GravityFF.for_plant(plant) if ff else None
     dur = duration if duration is not None else table.t_end + 1.18
     return table, simulate(plant, axis, table, dur, delay=delay, gravity=grav)
+
+
+def friction_from_table(table: dict[str, Any], where: str) -> FrictionFF:
+    """[friction] of a sim config: enabled, tau_c (N*m), v_eps (rad/s), b (N*m*s/rad)."""
+    names = [f.name for f in fields(FrictionFF)]
+    for key in table:
+        if key not in names:
+            import difflib
+
+            close = difflib.get_close_matches(key, names, n=1)
+            hint = f"; did you mean {close[0]!r}?" if close else ""
+            raise InputError(f"{where} [friction]: unknown key {key!r}{hint}")
+    try:
+        return FrictionFF(**table)
+    except InputError as exc:
+        raise InputError(f"{where}: {exc}") from None
+
+
+FF_KEYS = ("J1", "J2", "b1", "b2", "k")
+
+
+def feedforward_from_table(table: dict[str, Any], where: str,
+                           params: PlantParams) -> FeedForward:
+    """[feedforward] of a sim config: the two-mass model J1, J2, b1, b2, k (motor side for
+    the HD arm); missing keys take the plant's own values."""
+    tm = params if isinstance(params, TwoMassParams) else params.two_mass()
+    values = {k: getattr(tm, k) for k in FF_KEYS}
+    for key, val in table.items():
+        if key not in FF_KEYS:
+            raise InputError(f"{where} [feedforward]: unknown key {key!r} (valid: "
+                             f"{', '.join(FF_KEYS)})")
+        values[key] = val
+    try:
+        return FeedForward.from_physical(**values)
+    except InputError as exc:
+        raise InputError(f"{where}: {exc}") from None
