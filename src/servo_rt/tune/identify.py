@@ -86,7 +86,8 @@ def estimate_frf(meas: Measurements, dt: float, gear_ratio: float,
         if name != "acc":
             gy = gy / (1 - np.exp(-1j * w * dt))
         g[name] = gy
-        _, c = coherence(r, y, **kw)
+        with np.errstate(invalid="ignore", divide="ignore"):   # unexcited bins: 0/0
+            _, c = coherence(r, y, **kw)
         coh[name] = c[bins]
     return Frf(bins / (P * dt), g, coh, dt)
 
