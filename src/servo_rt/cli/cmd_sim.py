@@ -43,11 +43,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from servo_rt.core import FeedForward, FrictionFF
     from servo_rt.plant import PARAM_CLASSES, HdArmParams
     from servo_rt.plant.config import load_toml, plant_from_table
-    from servo_rt.core import FeedForward, FrictionFF
-    from servo_rt.sim.scenario import (default_pid, feedforward_from_table, friction_from_table,
-                                       pid_from_table, run_scenario)
+    from servo_rt.sim.scenario import (
+        default_pid,
+        feedforward_from_table,
+        friction_from_table,
+        pid_from_table,
+        run_scenario,
+    )
 
     friction: FrictionFF | None = None
     feedforward: FeedForward | None = None

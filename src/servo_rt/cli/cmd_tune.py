@@ -36,11 +36,11 @@ def run(args: argparse.Namespace) -> int:
     from servo_rt.plant import HdArmParams
     from servo_rt.plant.config import load_toml, plant_from_table
     from servo_rt.tune.config import TuneConfig
+    from servo_rt.tune.design import DesignError
     from servo_rt.tune.excite import TuneStopped
     from servo_rt.tune.identify import IdentificationError
     from servo_rt.tune.procedure import run_offline
     from servo_rt.tune.report import diff, print_summary, toml_block, updated_config, write_outputs
-    from servo_rt.tune.design import DesignError
 
     if args.seed < 0:
         raise InputError(f"--seed: must be >= 0, got {args.seed}")

@@ -194,8 +194,10 @@ def fit_two_mass(frf: Frf, *, f_lo: float | None = None, f_hi: float | None = No
             grad[i] = (fn(model_of(xp)) - v0) / h
         return Estimate(float(v0), float(Z95 * math.sqrt(max(0.0, grad @ cov @ grad))))
 
-    params = {name: delta(lambda mm, n=name: float(getattr(mm, n)))
-              for name in ("J1", "J2", "k", "b1", "b2", "c")}
+    def attr(name: str) -> Callable[[TwoMass], float]:
+        return lambda mm: float(getattr(mm, name))
+
+    params = {name: delta(attr(name)) for name in ("J1", "J2", "k", "b1", "b2", "c")}
     derived = {
         "J_total": delta(lambda mm: mm.J_total),
         "resonance_hz": delta(lambda mm: mm.resonance()[0]),

@@ -10,8 +10,17 @@ import numpy as np
 from servo_rt.core import PidParams
 from servo_rt.errors import InputError
 from servo_rt.tune.config import TuneConfig
-from servo_rt.tune.excite import (Limits, MeasurementSource, Multisine, Phase, Record,
-                                  TuneStopped, constant_velocity, multisine, rest_to_rest)
+from servo_rt.tune.excite import (
+    Limits,
+    MeasurementSource,
+    Multisine,
+    Phase,
+    Record,
+    TuneStopped,
+    constant_velocity,
+    multisine,
+    rest_to_rest,
+)
 
 T_ACC = 0.25        # s, septic acceleration to the bias / test speed
 T_MOVE_MIN = 0.6    # s, shortest repositioning move

@@ -9,8 +9,14 @@ from servo_rt.plant import HdArmParams
 from servo_rt.tune.config import TuneConfig
 from servo_rt.tune.design import PidDesign, design_pid, feedforward, friction_ff
 from servo_rt.tune.excite import MeasurementSource, OfflineSource
-from servo_rt.tune.identify import (Frf, FrictionFit, ModelFit, estimate_frf, fit_friction,
-                                    fit_two_mass)
+from servo_rt.tune.identify import (
+    Frf,
+    FrictionFit,
+    ModelFit,
+    estimate_frf,
+    fit_friction,
+    fit_two_mass,
+)
 from servo_rt.tune.model import TwoMass
 from servo_rt.tune.phases import Measurements, Progress, hold_loop, run_phases
 

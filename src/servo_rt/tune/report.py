@@ -82,9 +82,10 @@ def toml_block(res: TuneResult, daemon: bool = True) -> str:
     p, ffv, fr = res.design.pid, res.ff_values, res.friction_ff
     pre = "axes." if daemon else ""
     m = res.design.margins
-    lines = [f"[{pre}pid]                     # motor side; servo-rt tune: "
-             f"{res.design.bandwidth_hz:.3g} Hz, PM {m.phase_margin_deg:.1f} deg, "
-             f"GM {m.gain_margin_db:.1f} dB",
+    head = (f"[{pre}pid]                     # motor side; servo-rt tune: "
+            f"{res.design.bandwidth_hz:.3g} Hz, PM {m.phase_margin_deg:.1f} deg, "
+            f"GM {m.gain_margin_db:.1f} dB")
+    lines = [head,
              f"kp = {_fmt(p.kp)}   # N*m/rad", f"ki = {_fmt(p.ki)}   # N*m/(rad*s)",
              f"kd = {_fmt(p.kd)}   # N*m*s/rad", f"d_tau = {_fmt(p.d_tau)}   # s",
              f"i_limit = {_fmt(p.i_limit)}   # N*m", "",
@@ -93,8 +94,8 @@ def toml_block(res: TuneResult, daemon: bool = True) -> str:
              f"b1 = {_fmt(ffv['b1'])}   # N*m*s/rad (static friction test)",
              f"b2 = {_fmt(ffv['b2'])}   # N*m*s/rad", f"k = {_fmt(ffv['k'])}   # N*m/rad", ""]
     fric = [f"[{'axes.' if daemon else ''}friction]   # friction feed-forward, motor side",
-            f"enabled = {'true' if fr.enabled else 'false'}   # adds tau_c*tanh(v/v_eps) + b*v "
-            "(absent: off)",
+            (f"enabled = {'true' if fr.enabled else 'false'}   # adds tau_c*tanh(v/v_eps) + b*v "
+             "(absent: off)"),
             f"tau_c = {_fmt(fr.tau_c)}   # N*m", f"v_eps = {_fmt(fr.v_eps)}   # rad/s",
             f"b = {_fmt(fr.b)}   # N*m*s/rad (viscous is in b1 above)"]
     if daemon:
