@@ -21,7 +21,23 @@ int srt_axis_init(srt_axis *ax, const srt_pid_params *pid, const srt_ff *ff, int
     return SRT_OK;
 }
 
-int srt_axis_tick(srt_axis *ax, double t, double measured, srt_tick_out *out)
+int srt_axis_set_friction(srt_axis *ax, const srt_friction *f)
+{
+    if (!ax) return SRT_E_ARG;
+    const int rc = srt_friction_check(f);
+    if (rc != SRT_OK) return rc;
+    ax->fric = *f;
+    return SRT_OK;
+}
+
+double srt_axis_friction(const srt_axis *ax, const srt_state *r)
+{
+    if (!ax->fric.enabled) return 0.0;
+    return srt_friction_torque(&ax->fric, r->v + ax->ff.r2 * r->j + ax->ff.r1 * r->a);
+}
+
+/* The reference, the compared position and the feed-forward (with friction) at t. */
+static int reference(srt_axis *ax, double t, double measured, srt_tick_out *out)
 {
     if (!ax || !out || !isfinite(t) || !isfinite(measured)) return SRT_E_ARG;
     const int st = srt_queue_eval(&ax->queue, t, &out->ref);
@@ -31,7 +47,13 @@ int srt_axis_tick(srt_axis *ax, double t, double measured, srt_tick_out *out)
     if (ax->ref_mode == SRT_REF_MOTOR) out->q_cmp += ax->ff.r2 * r->a + ax->ff.r1 * r->v;
     out->error = out->q_cmp - measured;
     out->tau_ff = ax->ff_enabled ? srt_ff_torque(&ax->ff, r) : 0.0;
-    out->tau = srt_pid_update(&ax->pid, out->error, out->tau_ff, &out->tau_p, &out->tau_i, &out->tau_d);
+    out->tau_fric = srt_axis_friction(ax, r);
+    out->tau_ff += out->tau_fric;
+    return st;
+}
+
+static int finish(srt_axis *ax, int st, srt_tick_out *out)
+{
     out->saturated = ax->pid.saturated;
     out->status = st;
     out->depth = srt_queue_depth(&ax->queue);
@@ -39,22 +61,20 @@ int srt_axis_tick(srt_axis *ax, double t, double measured, srt_tick_out *out)
     return st;
 }
 
+int srt_axis_tick(srt_axis *ax, double t, double measured, srt_tick_out *out)
+{
+    const int st = reference(ax, t, measured, out);
+    if (st < 0) return st;
+    out->tau = srt_pid_update(&ax->pid, out->error, out->tau_ff, &out->tau_p, &out->tau_i, &out->tau_d);
+    return finish(ax, st, out);
+}
+
 int srt_axis_tick_stale(srt_axis *ax, double t, double last_measured, srt_tick_out *out)
 {
-    if (!ax || !out || !isfinite(t) || !isfinite(last_measured)) return SRT_E_ARG;
-    const int st = srt_queue_eval(&ax->queue, t, &out->ref);
+    const int st = reference(ax, t, last_measured, out);
     if (st < 0) return st;
-    const srt_state *r = &out->ref;
-    out->q_cmp = r->q;
-    if (ax->ref_mode == SRT_REF_MOTOR) out->q_cmp += ax->ff.r2 * r->a + ax->ff.r1 * r->v;
-    out->error = out->q_cmp - last_measured;
-    out->tau_ff = ax->ff_enabled ? srt_ff_torque(&ax->ff, r) : 0.0;
     out->tau = srt_pid_hold(&ax->pid, out->tau_ff, out->tau_p, out->tau_i, out->tau_d);
-    out->saturated = ax->pid.saturated;
-    out->status = st;
-    out->depth = srt_queue_depth(&ax->queue);
-    ++ax->ticks;
-    return st;
+    return finish(ax, st, out);
 }
 
 int srt_axis_bench(srt_axis *ax, double t0, double dt, uint64_t n, double *ns_per_tick)

@@ -19,8 +19,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "sim", help="simulate the closed loop offline",
         description="Closed-loop simulation: C axis tick (segments -> FF -> PID) against a "
                     "C plant at the control period. Plant parameters and PID gains from a "
-                    "TOML file ([plant] model/substeps/[plant.params], [pid]); defaults "
-                    "in docs/plant.md.")
+                    "TOML file ([plant] model/substeps/[plant.params], [pid], optional "
+                    "[feedforward] J1/J2/b1/b2/k and [friction] enabled/tau_c/v_eps/b, as "
+                    "`servo-rt tune` writes them); defaults in docs/plant.md.")
     p.add_argument("--config", type=Path, help="TOML file with [plant] (and optional [pid])")
     p.add_argument("--plant", choices=("two_mass", "spong", "hd_arm"), default=None,
                    help="plant model when no --config is given (default hd_arm)")
@@ -47,13 +48,23 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 #: an int32 status), and of the 12-column table that --out x.csv stacks on top
 SIM_PERIOD_BYTES = 18 * 8 + 4
 CSV_PERIOD_BYTES = 12 * 8
-SIM_TABLES = ("plant", "pid", "drive")
+SIM_TABLES = ("plant", "pid", "drive", "friction", "feedforward", "tune")
 
 
 def run(args: argparse.Namespace) -> int:
+    from servo_rt.core import FeedForward, FrictionFF
     from servo_rt.plant import PARAM_CLASSES, HdArmParams
     from servo_rt.plant.config import load_toml, plant_from_table
-    from servo_rt.sim.scenario import default_pid, pid_from_table, run_scenario
+    from servo_rt.sim.scenario import (
+        default_pid,
+        feedforward_from_table,
+        friction_from_table,
+        pid_from_table,
+        run_scenario,
+    )
+
+    friction: FrictionFF | None = None
+    feedforward: FeedForward | None = None
 
     # the arguments first, then the file, then the size: nothing runs before all are good
     if args.distance is not None and not (math.isfinite(args.distance) and args.distance != 0):
@@ -77,6 +88,10 @@ def run(args: argparse.Namespace) -> int:
         pid = default_pid(params)
         if "pid" in doc:
             pid = pid_from_table(doc["pid"], str(args.config), pid)
+        if "friction" in doc:
+            friction = friction_from_table(doc["friction"], str(args.config))
+        if "feedforward" in doc:
+            feedforward = feedforward_from_table(doc["feedforward"], str(args.config), params)
     else:
         params = PARAM_CLASSES[args.plant or "hd_arm"]()
         substeps = 4
@@ -95,7 +110,8 @@ def run(args: argparse.Namespace) -> int:
                      hint=f"{span:g} s at {dt:g} s per period")
     table, res = run_scenario(params, substeps=substeps, method=args.method, distance=distance,
                               move_time=move_time, ff=args.ff, ref_mode=args.ref_mode,
-                              delay=args.delay, duration=args.duration, pid=pid)
+                              delay=args.delay, duration=args.duration, pid=pid,
+                              friction=friction, feedforward=feedforward)
     end = table.t_end
     after = res.t >= end
     err = res.tracking_error
