@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import os
 
-from servo_rt.daemon.jitter import run_benchmark
+from servo_rt.bench.loop_jitter import run_benchmark
 
 
 def test_loop_jitter(benchmark):

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from servo_rt.daemon.bench_daemon import (
+from servo_rt.bench.daemon_jitter import (
     STALL_TIMEOUT_S,
     DaemonBenchReport,
     Row,

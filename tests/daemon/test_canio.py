@@ -11,7 +11,6 @@ import struct
 import threading
 import time
 from collections.abc import Iterator
-from types import SimpleNamespace
 
 import can
 import pytest
@@ -22,7 +21,7 @@ from servo_rt.canopen.master import default_plan
 from servo_rt.cia402.units import Scaling
 from servo_rt.core import Axis, ffi, lib
 from servo_rt.core.control import PidParams
-from servo_rt.daemon import exchange
+from servo_rt.daemon import exchange as exch
 from servo_rt.daemon.exchange import PdoExchange, LoopLimits
 from servo_rt.errors import InputError
 
@@ -302,7 +301,7 @@ def test_drive_fault_bit_gives_zero_torque_and_shutdown(pair: Pair) -> None:
     ex = exchange(pair)
     pair.put(0x181, tpdo1(SW_FAULT, 0))
     r = ex.cycle(axis(), 0.0, True, True, 0x000F)
-    assert (r.ticked, exchange.guard_name(r.guard), r.controlword) == (0, "drive-fault", 0x0006)
+    assert (r.ticked, exch.guard_name(r.guard), r.controlword) == (0, "drive-fault", 0x0006)
     assert pair.sent()[0] == (0x201, bytes.fromhex("06000000"))
 
 
@@ -331,7 +330,7 @@ def test_stale_feedback_holds_the_pid_then_zero_torque(pair: Pair) -> None:
             assert (ax.out.tau_p, ax.out.tau_i, ax.out.tau_d) == held
             assert ax.cdata.pid.integ == integ and ax.cdata.pid.held == k - 1
             assert ax.out.tau == sum(held) + ax.out.tau_ff
-    assert (r.ticked, exchange.guard_name(r.guard), r.torque_permille, r.controlword) == \
+    assert (r.ticked, exch.guard_name(r.guard), r.torque_permille, r.controlword) == \
         (0, "feedback-lost", 0, 0x0006)
     assert ex.stats.stale == 2
     pair.put(0x181, tpdo1(SW_OE, 1001))
@@ -346,7 +345,7 @@ def test_following_error_guard_zeroes_the_torque_of_that_tick(pair: Pair) -> Non
     ex.cycle(ax, 0.0, True, False, 0)
     pair.put(0x181, tpdo1(SW_OE, 200))          # 0.019 rad away from the held reference
     r = ex.cycle(ax, PERIOD, True, True, 0)
-    assert r.ticked == 1 and exchange.guard_name(r.guard) == "following-error"
+    assert r.ticked == 1 and exch.guard_name(r.guard) == "following-error"
     assert (r.torque_permille, r.controlword) == (0, 0x0006) and ax.out.tau != 0
 
 
@@ -359,7 +358,7 @@ def test_saturation_guard_after_n_ticks(pair: Pair) -> None:
     for k in range(1, 5):
         pair.put(0x181, tpdo1(SW_OE, 5000))
         r = ex.cycle(ax, k * PERIOD, True, True, 0)
-        guards.append(exchange.guard_name(r.guard))
+        guards.append(exch.guard_name(r.guard))
     assert guards == ["none", "none", "torque-saturated", "torque-saturated"]
 
 
@@ -402,30 +401,31 @@ def test_bad_configuration_is_refused(pair: Pair) -> None:
                      limits=LoopLimits(period_s=PERIOD))
 
 
-# --------------------------------------------------------------------------- DriveLink glue
-def test_fast_path_only_on_socketcan_or_udp_multicast(monkeypatch: pytest.MonkeyPatch) -> None:
+# --------------------------------------------------------------------------- the bus endpoint
+def test_the_bus_socket_where_there_is_one_else_the_python_transport(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    from servo_rt.daemon.transport import bus_endpoint
+
     bus = can.Bus(interface="virtual", channel="srt-canio-test")
     try:
-        link = SimpleNamespace(master=SimpleNamespace(bus=bus), axis=SimpleNamespace(mode="cst"),
-                               cfg=SimpleNamespace(source="axis.toml",
-                                                   loop=SimpleNamespace(exchange="auto")))
-        monkeypatch.delenv(exchange.ENV, raising=False)
+        monkeypatch.delenv(exch.ENV, raising=False)
         # the configuration decides unless the environment or the caller says otherwise
-        assert exchange.wanted(None) is None
-        assert exchange.wanted(None, "c") is True and exchange.wanted(None, "python") is False
-        assert fastpath.attach_fast_path(link, None) is None           # type: ignore[arg-type]
-        link.cfg.loop.exchange = "c"
-        with pytest.raises(InputError, match="loop.exchange.*required"):
-            fastpath.attach_fast_path(link, None)                      # type: ignore[arg-type]
-        monkeypatch.setenv(exchange.ENV, "auto")
-        assert exchange.wanted(None, "c") is None
-        assert fastpath.attach_fast_path(link, None) is None           # type: ignore[arg-type]
+        assert exch.wanted(None) is None
+        assert exch.wanted(None, "c") is True and exch.wanted(None, "python") is False
+        ep = bus_endpoint(bus, "auto", "axis.toml")      # virtual has no socket: bridged
+        assert ep.transport is not None and "Python transport" in ep.how
+        ep.close()
+        with pytest.raises(InputError, match="loop.exchange.*required.*SocketcanBus"):
+            bus_endpoint(bus, "c", "axis.toml")
+        monkeypatch.setenv(exch.ENV, "auto")
+        assert exch.wanted(None, "c") is None
+        bus_endpoint(bus, "c", "axis.toml").close()
         with pytest.raises(InputError, match="SocketcanBus"):
-            fastpath.attach_fast_path(link, True)                      # type: ignore[arg-type]
-        monkeypatch.setenv(exchange.ENV, "1")
+            bus_endpoint(bus, "auto", "axis.toml", fast=True)
+        monkeypatch.setenv(exch.ENV, "1")
         with pytest.raises(InputError, match="required"):
-            fastpath.attach_fast_path(link, None)                      # type: ignore[arg-type]
-        monkeypatch.setenv(exchange.ENV, "0")
-        assert exchange.wanted(None) is False and exchange.wanted(True) is True
+            bus_endpoint(bus, "auto", "axis.toml")
+        monkeypatch.setenv(exch.ENV, "0")
+        assert exch.wanted(None) is False and exch.wanted(True) is True
     finally:
         bus.shutdown()

@@ -65,7 +65,7 @@ def _cpu(cpu: int) -> None:
 
 
 def run_loop(args: argparse.Namespace) -> int:
-    from servo_rt.daemon.jitter import run_benchmark
+    from servo_rt.bench.loop_jitter import run_benchmark
 
     int_range("--priority", args.priority, 0, 99)
     if args.busy < 0:
@@ -125,7 +125,7 @@ def run_daemon(args: argparse.Namespace) -> int:
     import os
     import subprocess
 
-    from servo_rt.daemon import bench_daemon as bd
+    from servo_rt.bench import daemon_jitter as bd
 
     int_range("--priority", args.priority, 0, 99)
     int_range("--plant-priority", args.plant_priority, 0, 99)

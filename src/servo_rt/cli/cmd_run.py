@@ -47,45 +47,12 @@ def check(args: argparse.Namespace) -> DaemonConfig:
 
 def run(args: argparse.Namespace) -> int:
     cfg = check(args)
-    path = cfg.source
     logging.basicConfig(level=getattr(logging, args.log_level.upper()), stream=sys.stdout,
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    from servo_rt.bus import open_bus
-    from servo_rt.canopen.master import MasterError
-    from servo_rt.daemon.runtime import Daemon, install_signal_handlers
+    from servo_rt.daemon.runtime import run_daemon
     from servo_rt.daemon.sdnotify import SdNotifier
-    from servo_rt.daemon.server import ControlServer
 
-    bus = open_bus(cfg.bus.bus_config())
-    notifier = SdNotifier()
-    daemon = Daemon(cfg, bus, record=args.record)
-    install_signal_handlers(daemon)
-    server = ControlServer(daemon, cfg.control.socket, mode=cfg.control.mode,
-                           group=cfg.control.group, max_line_bytes=cfg.control.max_line_bytes,
-                           max_clients=cfg.control.max_clients)
-    try:
-        try:
-            # the control thread starts before the loop locks the memory (Daemon.start)
-            daemon.start(boot_timeout=args.boot_timeout, before_loop=server.start)
-        except (MasterError, TimeoutError) as exc:
-            raise InputError(f"drive {cfg.axes[0].node_id} on {cfg.bus.interface}:"
-                             f"{cfg.bus.channel}: {exc}") from None
-        notifier.ready(f"servo loop at {1 / cfg.loop.period_s:g} Hz, socket "
-                       f"{cfg.control.socket}")
-        log.info("ready: %s, control socket %s", path, cfg.control.socket)
-        print(f"servo-rt: ready (control socket {cfg.control.socket})", flush=True)
-        try:
-            daemon.wait(notifier)
-        finally:
-            notifier.stopping("stopping")
-            log.info("shutting down: %s", daemon.sm.state.value)
-            daemon.shutdown()
-    finally:
-        server.stop()          # safe if it never started
-        bus.shutdown()
-    st = daemon.sm.snapshot
-    log.info("stopped in state %s%s", st.state.value,
-             f" ({st.reason.value}: {st.detail})" if st.reason else "")
+    run_daemon(cfg, record=args.record, boot_timeout=args.boot_timeout, notifier=SdNotifier())
     return 0
 
 

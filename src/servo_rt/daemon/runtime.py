@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import logging
 import signal
+import sys
 import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -297,6 +298,10 @@ class Daemon:
             w = keep_off_cpu(lp.cpu)
             if w:
                 log.warning("real-time set-up: %s", w)
+        if lp.switch_interval_s > 0:
+            # bounds how long the mainline thread (EMCY -> FAULT) waits behind the control
+            # thread for the GIL; the servo thread itself never takes it
+            sys.setswitchinterval(lp.switch_interval_s)
         if ep.transport is not None:
             ep.transport.start()
         self._mainline_thread = threading.Thread(target=self._mainline, name="servo-rt-mainline",
@@ -389,4 +394,59 @@ def install_signal_handlers(daemon: Daemon) -> None:
         signal.signal(sig, daemon.request_shutdown)
 
 
-__all__ = ["Daemon", "MoveOptions", "STATUS", "feedforward_of", "install_signal_handlers"]
+def run_daemon(cfg: DaemonConfig, *, record: str | None = None, boot_timeout: float = 6.0,
+               notifier: SdNotifier | None = None, record_timing: int = 0,
+               fast: bool | None = None, allow_network: bool = True,
+               started: Callable[[Daemon, Any], None] | None = None,
+               stopping: Callable[[Daemon], None] | None = None) -> Daemon:
+    """The daemon from a checked configuration until SIGTERM/SIGINT: the bus, the drive's
+    boot, the control server, the servo thread, the controlled shutdown. ``started(daemon,
+    server)`` runs once it is ready, ``stopping(daemon)`` before the shutdown (benchmarks);
+    returns the stopped daemon (its status, counters and samples stay readable)."""
+    from dataclasses import replace
+
+    from servo_rt.bus import open_bus
+    from servo_rt.canopen.master import MasterError
+    from servo_rt.daemon.server import ControlServer
+
+    bus_cfg = cfg.bus if allow_network else replace(cfg.bus, allow_network=False)
+    bus = open_bus(bus_cfg.bus_config())
+    daemon = Daemon(cfg, bus, record=record, record_timing=record_timing, fast=fast)
+    install_signal_handlers(daemon)
+    server = ControlServer(daemon, cfg.control.socket, mode=cfg.control.mode,
+                           group=cfg.control.group, max_line_bytes=cfg.control.max_line_bytes,
+                           max_clients=cfg.control.max_clients)
+    try:
+        try:
+            # the control thread starts before the servo thread locks the memory
+            daemon.start(boot_timeout=boot_timeout, before_loop=server.start)
+        except (MasterError, TimeoutError) as exc:
+            raise InputError(f"drive {cfg.axes[0].node_id} on {cfg.bus.interface}:"
+                             f"{cfg.bus.channel}: {exc}") from None
+        if notifier is not None:
+            notifier.ready(f"servo thread at {1 / cfg.loop.period_s:g} Hz, socket "
+                           f"{cfg.control.socket}")
+        log.info("ready: %s, control socket %s", cfg.source, cfg.control.socket)
+        print(f"servo-rt: ready (control socket {cfg.control.socket})", flush=True)
+        if started is not None:
+            started(daemon, server)
+        try:
+            daemon.wait(notifier)
+        finally:
+            if notifier is not None:
+                notifier.stopping("stopping")
+            if stopping is not None:
+                stopping(daemon)
+            log.info("shutting down: %s", daemon.sm.state.value)
+            daemon.shutdown()
+    finally:
+        server.stop()          # safe if it never started
+        bus.shutdown()
+    st = daemon.sm.snapshot
+    log.info("stopped in state %s%s", st.state.value,
+             f" ({st.reason.value}: {st.detail})" if st.reason else "")
+    return daemon
+
+
+__all__ = ["Daemon", "MoveOptions", "STATUS", "feedforward_of", "install_signal_handlers",
+           "run_daemon"]

@@ -55,12 +55,14 @@ from typing import Any
 
 import numpy as np
 
-from servo_rt.daemon.jitter import ratio
+from servo_rt.bench.loop_jitter import ratio
 from servo_rt.daemon.rt import CpuDmaLatency, LatencyStats, RtSettings, other_cpus, unlock_memory
 from servo_rt.errors import InputError
 from servo_rt.jsonreport import write_json
 
 SOCKET_NAME = "bench-daemon.sock"
+START_GOAL = 1.2           # start-latency p99 / the bare C loop's p99 (issue 9)
+SYNC_GOAL = 1.5            # SYNC-out p99 / the bare C loop's p99
 STALL_TIMEOUT_S = 0.25     # s: the watchdogs while benchmarking (see stall_tolerant)
 
 
@@ -87,17 +89,17 @@ def stall_tolerant(cfg: Any) -> Any:
 def serve(config: str | None, socket_path: str, samples_path: str, record_ticks: int,
           priority: int | None = None, cpu: int | None = None,
           switch_interval_s: float | None = None, control_priority: int = 0,
-          fast: bool | None = None) -> int:
-    """``servo-rt run`` with per-tick timing samples, saved to ``samples_path`` (.npz) on exit.
-
-    Mirrors servo_rt.cli.cmd_run.run (config, bus, Daemon, ControlServer, SIGTERM -> controlled
-    stop) without sd_notify."""
+          fast: bool | None = None, gil_hog: bool = False) -> int:
+    """``servo-rt run`` (:func:`~servo_rt.daemon.runtime.run_daemon`) with per-cycle timing
+    samples of the servo thread, saved to ``samples_path`` (.npz) on exit. With ``gil_hog`` a
+    Python thread of the daemon's process holds the GIL for 50 ms once a second
+    (:func:`~servo_rt.bench.loop_jitter.gil_hog`); the intervals are saved too."""
     import logging
 
-    from servo_rt.bus import netns_is_private, open_bus
+    from servo_rt.bench.loop_jitter import gil_hog as hold_gil
+    from servo_rt.bus import netns_is_private
     from servo_rt.daemon.config import example_config_path, load_config
-    from servo_rt.daemon.runtime import Daemon, install_signal_handlers
-    from servo_rt.daemon.server import ControlServer
+    from servo_rt.daemon.runtime import Daemon, run_daemon
 
     logging.basicConfig(level=logging.WARNING, stream=sys.stdout,
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
@@ -115,39 +117,42 @@ def serve(config: str | None, socket_path: str, samples_path: str, record_ticks:
         loop = replace(loop, switch_interval_s=switch_interval_s)
     cfg = replace(cfg, loop=loop, control=replace(cfg.control, socket=socket_path),
                   telemetry=replace(cfg.telemetry, file=""))
-    bus = open_bus(replace(cfg.bus, allow_network=False).bus_config())
-    daemon = Daemon(cfg, bus, record_timing=record_ticks, fast=fast)
-    install_signal_handlers(daemon)
-    server = ControlServer(daemon, cfg.control.socket, mode=cfg.control.mode,
-                           max_line_bytes=cfg.control.max_line_bytes,
-                           max_clients=cfg.control.max_clients)
-    try:
-        daemon.start(before_loop=server.start)     # as servo-rt run: threads first
+    hogs: list[tuple[int, int]] = []
+    stop_hog = threading.Event()
+    cpu_s: dict[str, float] = {}
+
+    def hog() -> None:
+        while not stop_hog.wait(1.0):
+            t0 = time.monotonic_ns()
+            hold_gil(0.05)
+            hogs.append((t0, time.monotonic_ns()))
+
+    def started(daemon: Daemon, server: Any) -> None:
         if control_priority:
             _control_thread_fifo(server, control_priority)
+        if gil_hog:
+            threading.Thread(target=hog, name="gil-hog", daemon=True).start()
         print("bench daemon: ready", flush=True)
-        try:
-            daemon.wait()
-        finally:
-            cpu_s = thread_cpu_seconds()
-            daemon.shutdown()
-    finally:
-        server.stop()
-        bus.shutdown()
-    lt = daemon.loop
-    assert lt is not None
-    L = lt.rtloop
-    ex = daemon.tick_extras
-    assert ex is not None
-    np.savez(samples_path, wake=L.samples("wake"), start=L.samples("start"),
-             cycle=L.samples("cycle"), work=L.samples("work"),
-             sync_out=ex.samples("sync_out"), python=ex.samples("python"),
-             handover=ex.samples("handover"),
-             fast=np.int64(daemon.link.fast),
-             start_ns=np.int64(L.cdata.start_ns), period_ns=np.int64(L.period_ns),
-             snapshot=json.dumps(L.snapshot()), warnings=json.dumps(lt.warnings),
-             counters=json.dumps(daemon.counters), thread_cpu_s=json.dumps(cpu_s),
-             bus=json.dumps(vars(daemon.link.cx.stats) if daemon.link.cx is not None else {}))
+
+    def stopping(daemon: Daemon) -> None:
+        stop_hog.set()
+        cpu_s.update(thread_cpu_seconds())
+
+    d = run_daemon(cfg, record_timing=record_ticks, fast=fast, allow_network=False,
+                   started=started, stopping=stopping)
+    servo = d.servo
+    assert servo is not None
+    L = servo.cdata.loop
+    st = d.status()
+    np.savez(samples_path, **{k: servo.samples_in_order(k) for k in
+                              ("wake", "start", "cycle", "work", "sync_out")},
+             transport=np.int64(d.endpoint is not None and d.endpoint.transport is not None),
+             start_ns=np.int64(L.start_ns), period_ns=np.int64(L.period_ns),
+             hogs=np.array(hogs, dtype=np.int64).reshape(-1, 2),
+             snapshot=json.dumps(st.get("loop", {})), warnings=json.dumps(d.warnings),
+             counters=json.dumps(st.get("counters", {})), thread_cpu_s=json.dumps(cpu_s),
+             compute_us=json.dumps(servo.latency("compute").as_dict()),
+             bus=json.dumps(st.get("bus", {})))
     return 0
 
 
@@ -381,7 +386,7 @@ class DaemonBenchReport:
     daemon: dict[str, dict[str, Any]]    # per path: the daemon's counters, CPU, warnings
     machine: dict[str, Any]
     warnings: list[str] = field(default_factory=list)
-    goal_row: str = "daemon C path start"    # the latency row the goal is judged on
+    goal_row: str = "servo thread, GIL hog"   # the daemon run the goal is judged on
 
     def _row(self, name: str) -> Row | None:
         return next((r for r in self.latency if r.name == name), None)
@@ -403,9 +408,14 @@ class DaemonBenchReport:
         return out
 
     def goal(self) -> tuple[float, bool]:
-        """(start-latency p99 of the goal's row / bare C p99, within 1.5x)."""
-        r = self.ratios().get(self.goal_row, {}).get("p99", math.nan)
-        return r, bool(r <= 1.5)
+        """(start-latency p99 of the goal's row / bare C p99, within 1.2x)."""
+        r = self.ratios().get(f"{self.goal_row} start", {}).get("p99", math.nan)
+        return r, bool(r <= START_GOAL)
+
+    def sync_goal(self) -> tuple[float, bool]:
+        """(SYNC-out p99 of the goal's row / bare C p99, within 1.5x)."""
+        r = self.ratios().get(f"{self.goal_row} SYNC out", {}).get("p99", math.nan)
+        return r, bool(r <= SYNC_GOAL)
 
     def table(self) -> str:
         hz = 1 / self.period_s
@@ -440,12 +450,15 @@ class DaemonBenchReport:
             lines.append(f"  {name:<40}p50 {rr['p50']:.2f}x  p99 {rr['p99']:.2f}x  "
                          f"p99.9 {rr['p99.9']:.2f}x  max {rr['max']:.2f}x{ty}")
         g, ok = self.goal()
-        typ = self.ratios().get(self.goal_row, {}).get("p99 1s", math.nan)
-        lines.append(f"goal: {self.goal_row}-latency p99 within 1.5x of the bare loop's: "
-                     f"{g:.2f}x -> {'met' if ok else 'NOT met'}"
+        typ = self.ratios().get(f"{self.goal_row} start", {}).get("p99 1s", math.nan)
+        lines.append(f"goal: {self.goal_row}: start-latency p99 within {START_GOAL:g}x of the "
+                     f"bare loop's: {g:.2f}x -> {'met' if ok else 'NOT met'}"
                      + ("" if math.isnan(typ) else
                         f" (p99 of a typical second: {typ:.2f}x; the whole run's p99 follows "
                         f"the VM's stall bursts, column 'p99 1s')"))
+        gs, oks = self.sync_goal()
+        lines.append(f"goal: {self.goal_row}: SYNC-out p99 within {SYNC_GOAL:g}x of the bare "
+                     f"loop's p99: {gs:.2f}x -> {'met' if oks else 'NOT met'}")
         warn = list(self.warnings)
         for name, cl in self.client.items():
             d = self.daemon.get(name, {})
@@ -455,6 +468,10 @@ class DaemonBenchReport:
                          f"errors {len(cl.get('errors', []))}"
                          + (f", FAULT {cl['fault']}" if cl.get("fault") else ""))
             lines.append(f"{name} path: bus {d.get('bus')}, counters {d.get('counters')}")
+            lines.append(f"{name} path: GIL hogs {d.get('gil_hogs')}, cycles inside them "
+                         f"{d.get('cycles_in_hog')}, SYNC later than a period inside "
+                         f"{d.get('late_sync_in_hog')} / outside {d.get('late_sync_outside')}; "
+                         f"C compute per cycle us {d.get('compute_us')}")
             lines.append(f"{name} path: CPU s by thread over its life {d.get('thread_cpu_s')}; "
                          f"client round trip ms: append {cl.get('append_rtt_ms')}, status "
                          f"{cl.get('status_rtt_ms')}")
@@ -472,7 +489,9 @@ class DaemonBenchReport:
                 "per_tick": [r.as_dict() for r in self.extra],
                 "ratios_to_bare": self.ratios(),
                 "goal": {"row": self.goal_row, "start_p99_ratio": self.goal()[0],
-                         "met": self.goal()[1], "limit": 1.5},
+                         "met": self.goal()[1], "limit": START_GOAL,
+                         "sync_p99_ratio": self.sync_goal()[0], "sync_met": self.sync_goal()[1],
+                         "sync_limit": SYNC_GOAL},
                 "client": self.client, "daemon": self.daemon, "machine": self.machine,
                 "warnings": self.warnings}
 
@@ -567,7 +586,8 @@ def _daemon_phase(work: Path, config: str | None, period_s: float, duration_s: f
                   idle_s: float, priority: int, cpu: int, plant_priority: int,
                   status_hz: float, append_dt: float, switch_interval_s: float | None,
                   control_priority: int, say: Callable[[str], None],
-                  fast: bool | None = None) -> tuple[dict[str, Any], ClientLog, int, int, int]:
+                  fast: bool | None = None, hog: bool = False
+                  ) -> tuple[dict[str, Any], ClientLog, int, int, int]:
     """Plant + daemon + client; the daemon's samples and the tick windows."""
     from servo_rt.daemon.client import ControlClient
     from servo_rt.daemon.config import example_config_path, load_config
@@ -577,7 +597,7 @@ def _daemon_phase(work: Path, config: str | None, period_s: float, duration_s: f
     if abs(cfg.loop.period_s - period_s) > 1e-12:
         raise InputError(f"{cfg_path}: [loop].period_s = {cfg.loop.period_s:g} s, but the "
                          f"benchmark runs at --period {period_s:g} s")
-    tag = {None: "auto", True: "fast", False: "python"}[fast]
+    tag = {None: "auto", True: "socket", False: "transport"}[fast] + ("-hog" if hog else "")
     sock = str(work / f"{tag}-{SOCKET_NAME}")
     samples = work / f"daemon-samples-{tag}.npz"
     record = int((idle_s + duration_s + 60.0) / period_s)
@@ -591,7 +611,7 @@ def _daemon_phase(work: Path, config: str | None, period_s: float, duration_s: f
         plant_cmd += ["--config", str(plant_toml)]
     if plant_priority:
         plant_cmd += ["--rt-priority", str(plant_priority)]
-    daemon_cmd = [py, "-m", "servo_rt.daemon.bench_daemon", "serve", "--config", cfg_path,
+    daemon_cmd = [py, "-m", "servo_rt.bench.daemon_jitter", "serve", "--config", cfg_path,
                   "--socket", sock, "--samples", str(samples), "--record", str(record),
                   "--priority", str(priority), "--cpu", str(cpu),
                   "--fast", {None: "auto", True: "1", False: "0"}[fast]]
@@ -599,6 +619,8 @@ def _daemon_phase(work: Path, config: str | None, period_s: float, duration_s: f
         daemon_cmd += ["--switch-interval", repr(switch_interval_s)]
     if control_priority:
         daemon_cmd += ["--control-priority", str(control_priority)]
+    if hog:
+        daemon_cmd += ["--gil-hog"]
     plant = daemon = None
     mask = os.sched_getaffinity(0)
     try:
@@ -643,35 +665,40 @@ def _daemon_phase(work: Path, config: str | None, period_s: float, duration_s: f
     return data, log, idle0, t0, t1
 
 
-def _activity(data: dict[str, Any], log: ClientLog, lo: int, hi: int) -> dict[str, np.ndarray]:
-    """Masks over ticks lo..hi-1: deadline inside an append / status request, or neither."""
+def _deadlines(data: dict[str, Any], lo: int, hi: int) -> np.ndarray:
+    """CLOCK_MONOTONIC deadlines (ns) of cycles lo..hi-1 from their start and cycle samples."""
     start, cycle = data["start"], data["cycle"]
     n = len(start)
-    # absolute start times: tick 0 released deadline 0 (D_0 = start_ns)
-    s_abs = np.empty(n, dtype=np.int64)
+    s_abs = np.empty(n, dtype=np.int64)     # cycle 0 released deadline 0 (D_0 = start_ns)
     s_abs[0] = int(data["start_ns"]) + int(start[0])
     s_abs[1:] = s_abs[0] + np.cumsum(cycle[: n - 1])
-    dl = (s_abs - start)[lo:hi]
+    return (s_abs - start)[lo:hi]
 
-    def inside(iv: list[tuple[int, int]]) -> np.ndarray:
-        m = np.zeros(hi - lo, dtype=bool)
-        if not iv:
-            return m
-        a = np.array(iv, dtype=np.int64)
-        i0 = np.searchsorted(dl, a[:, 0], "left")
-        i1 = np.searchsorted(dl, a[:, 1], "right")
-        for x, y in zip(i0, i1):
-            m[x:y] = True
+
+def _inside(dl: np.ndarray, iv: Sequence[tuple[int, int]], pad_ns: int = 0) -> np.ndarray:
+    """Mask of the deadlines that fall inside one of the intervals (ns, padded at the end)."""
+    m = np.zeros(len(dl), dtype=bool)
+    if not len(iv):
         return m
+    a = np.array(iv, dtype=np.int64)
+    i0 = np.searchsorted(dl, a[:, 0], "left")
+    i1 = np.searchsorted(dl, a[:, 1] + pad_ns, "right")
+    for x, y in zip(i0, i1):
+        m[x:y] = True
+    return m
 
-    app = inside(log.appends)
-    st = inside(log.statuses)
+
+def _activity(dl: np.ndarray, log: ClientLog) -> dict[str, np.ndarray]:
+    """Masks over the deadlines: inside an append / status request, or neither."""
+    app = _inside(dl, log.appends)
+    st = _inside(dl, log.statuses)
     return {"append": app, "status": st & ~app, "quiet": ~(app | st)}
 
 
-PATHS = {"fast": True, "python": False}
-"""--path names: the daemon's cyclic exchange in C (one call per tick) or in Python."""
-LABEL = {"fast": "daemon C path", "python": "daemon Py path"}
+PATHS = {"socket": True, "transport": False}
+"""--path names: the servo thread on the bus's own socket, or through the Python transport."""
+ALIASES = {"fast": "socket", "c": "socket", "python": "transport"}
+LABEL = {"socket": "servo thread", "transport": "servo thr. via transport"}
 
 
 def run_session(period_s: float = 0.0005, duration_s: float = 30.0, *,
@@ -680,20 +707,24 @@ def run_session(period_s: float = 0.0005, duration_s: float = 30.0, *,
                 append_dt: float = 0.05, switch_interval_s: float | None = None,
                 control_priority: int = 0,
                 config: str | None = None, cyclictest: bool = True,
-                paths: Sequence[str] = ("fast", "python"),
+                paths: Sequence[str] = ("socket",), hog: Sequence[bool] = (False, True),
                 progress: Callable[[str], None] | None = None) -> DaemonBenchReport:
     """The whole benchmark; must run where the configured bus may be opened (see module doc).
 
-    ``paths``: the daemon runs once per entry ("fast": the C fast path, "python": the Python
-    cyclic exchange), one after the other, between the two halves of the baselines; the goal
-    is judged on the first."""
-    from servo_rt.daemon.jitter import _hist_stats, machine_info, run_bare
+    ``paths``: the daemon runs once per entry and per ``hog`` setting ("socket": the servo
+    thread on the bus's socket, "transport": through the Python transport; the GIL hog off
+    and on), one after the other, between the two halves of the baselines; the goal is
+    judged on the first path with the hog on (else off)."""
+    from servo_rt.bench.loop_jitter import _hist_stats, machine_info, run_bare
 
+    paths = [ALIASES.get(name, name) for name in paths]
     for name in paths:
         if name not in PATHS:
-            raise InputError(f"--path: unknown {name!r} (fast, python)")
+            raise InputError(f"--path: unknown {name!r} (socket, transport)")
     if not paths:
-        raise InputError("--path: give at least one of fast, python")
+        raise InputError("--path: give at least one of socket, transport")
+    if not hog:
+        raise InputError("hog: give at least one of off, on")
     say = progress or (lambda s: None)
     base_s = duration_s if baseline_s is None else baseline_s
     n_half = max(1, round(base_s / 2 / period_s))
@@ -711,11 +742,12 @@ def run_session(period_s: float = 0.0005, duration_s: float = 30.0, *,
         for phase in ("before", "daemon", "after"):
             if phase == "daemon":
                 for name in paths:
-                    say(f"daemon, {name} path:")
-                    runs.append((name, *_daemon_phase(
-                        work, config, period_s, duration_s, idle_s, priority, cpu,
-                        plant_priority, status_hz, append_dt, switch_interval_s,
-                        control_priority, say, fast=PATHS[name])))
+                    for h in hog:
+                        say(f"daemon, {name} path, GIL hog {'on' if h else 'off'}:")
+                        runs.append((name, h, *_daemon_phase(
+                            work, config, period_s, duration_s, idle_s, priority, cpu,
+                            plant_priority, status_hz, append_dt, switch_interval_s,
+                            control_priority, say, fast=PATHS[name], hog=h)))
                 continue
             say(f"{phase}: bare C loop ({n_half} ticks)")
             bare_parts.append(run_bare(period_s, n_half, rt))
@@ -748,13 +780,15 @@ def run_session(period_s: float = 0.0005, duration_s: float = 30.0, *,
     extra: list[Row] = []
     clients: dict[str, Any] = {}
     daemons: dict[str, Any] = {}
-    for name, data, log, idle0, t0, t1 in runs:
-        lat, cyc, ext, clients[name], daemons[name] = _daemon_rows(
-            LABEL[name], data, log, idle0, t0, t1, period_s, priority, duration_s)
-        if bool(data["fast"]) != PATHS[name]:
-            warnings.append(f"{LABEL[name]}: the daemon ran the "
-                            f"{'C fast' if bool(data['fast']) else 'Python'} path "
-                            f"(see its log)")
+    for name, h, data, log, idle0, t0, t1 in runs:
+        label = LABEL[name] + (", GIL hog" if h else "")
+        key = name + (" + GIL hog" if h else "")
+        lat, cyc, ext, clients[key], daemons[key] = _daemon_rows(
+            label, data, log, idle0, t0, t1, period_s, priority, duration_s)
+        if bool(data["transport"]) == PATHS[name]:
+            warnings.append(f"{label}: the daemon ran "
+                            f"{'through the Python transport' if bool(data['transport']) else 'on the socket'}"
+                            f" (see its log)")
         rows += lat
         cycles += cyc
         extra += ext
@@ -762,56 +796,51 @@ def run_session(period_s: float = 0.0005, duration_s: float = 30.0, *,
     machine["cpu_dma_latency"] = "held at 0 us" if dma.warning is None else "not held"
     for p in bare_parts:
         warnings += [w for w in p.warnings if w not in warnings]
+    goal = LABEL[paths[0]] + (", GIL hog" if True in hog else "")
     return DaemonBenchReport(period_s, duration_s, base_s, rows, cycles, extra, clients,
-                             daemons, machine, warnings, goal_row=f"{LABEL[paths[0]]} start")
+                             daemons, machine, warnings, goal_row=goal)
 
 
 def _daemon_rows(label: str, data: dict[str, Any], log: ClientLog, idle0: int, t0: int,
                  t1: int, period_s: float, priority: int, duration_s: float
                  ) -> tuple[list[Row], list[Row], list[Row], dict[str, Any], dict[str, Any]]:
-    """Rows of one daemon run over its streaming window (ticks t0..t1)."""
+    """Rows of one daemon run over its streaming window (cycles t0..t1)."""
     lo, hi = t0, min(t1, len(data["wake"]))
-    wake, start = data["wake"][lo:hi], data["start"][lo:hi]
-    cyc = data["cycle"][max(0, lo - 1):hi - 1]  # cycle[i-1] is tick i's start - tick i-1's
+    start = data["start"][lo:hi]             # the servo thread's cycle begins at its wake-up
+    cyc = data["cycle"][max(0, lo - 1):hi - 1]  # cycle[i-1] is cycle i's start - cycle i-1's
     wk = data["work"][lo:hi]
-    sync = data["sync_out"][lo:hi]
-    py = data["python"][lo:hi]
-    sync = sync[sync >= 0]
-    fast = bool(data["fast"])
+    sync_all = data["sync_out"][lo:hi]
     snap = json.loads(str(data["snapshot"]))
-    dsched = f"SCHED_FIFO {priority}" if priority and not json.loads(str(data["warnings"])) \
-        else "see warnings"
+    warned = json.loads(str(data["warnings"]))
+    dsched = f"SCHED_FIFO {priority}" if priority and not warned else "see warnings"
     win_over = _overruns_in(cyc, period_s)
-    rows = [Row(f"{label} wake", _stats(wake), dsched, samples_ns=wake,
-                typical_p99_us=typical_p99(wake, period_s)),
-            Row(f"{label} start", _stats(start), dsched, win_over[0], win_over[1],
-                note="the tick's code begins: in C at the wake-up" if fast else
-                "the tick's code begins: GIL included", samples_ns=start,
+    rows = [Row(f"{label} start", _stats(start), dsched, win_over[0], win_over[1],
+                note="the C cycle begins at the wake-up", samples_ns=start,
                 typical_p99_us=typical_p99(start, period_s)),
-            Row(f"{label} SYNC out", _stats(sync), dsched, samples_ns=sync,
-                typical_p99_us=typical_p99(sync, period_s))]
-    idle_lo, idle_hi = idle0, t0
-    if idle_hi - idle_lo > 100:
-        istart = data["start"][idle_lo:idle_hi]
+            Row(f"{label} SYNC out", _stats(sync_all), dsched, samples_ns=sync_all,
+                typical_p99_us=typical_p99(sync_all, period_s))]
+    if t0 - idle0 > 100:
+        istart = data["start"][idle0:t0]
         rows.append(Row(f"{label} start, idle", _stats(istart), dsched,
                         note="enabled, holding, no requests", samples_ns=istart))
     cycles = [Row(label, _stats(cyc), dsched, samples_ns=cyc)]
-    act = _activity(data, log, lo, hi)
-    short = label.replace("daemon ", "")
-    extra = [Row(f"{short}: Python begins", _stats(py), note="GIL re-acquired after the wait"
-                 + (" + C exchange" if fast else "")),
-             Row(f"{short}: work", _stats(wk))]
-    if fast and "handover" in data:
-        ho = data["handover"][lo:hi]    # tick i: before the wait that released it
-        extra.append(Row(f"{short}: GIL hand-over before the wait", _stats(ho),
-                         note="Python call -> C entry"))
+    dl = _deadlines(data, lo, hi)
+    act = _activity(dl, log)
+    in_hog = _inside(dl, [tuple(x) for x in data["hogs"]] if "hogs" in data else [],
+                     pad_ns=round(period_s * 1e9))
+    short = label.replace("servo thread", "thread")
+    extra = [Row(f"{short}: work", _stats(wk), note="wake -> status published, I/O included")]
+    late_hog = int((sync_all[in_hog] > period_s * 1e9).sum())
+    late_else = int((sync_all[~in_hog] > period_s * 1e9).sum())
+    if in_hog.any():
+        extra.append(Row(f"{short}: start, GIL held", _stats(start[in_hog]),
+                         note=f"{int(in_hog.sum())} cycles; SYNC later than a period: "
+                              f"{late_hog} (outside: {late_else} in {int((~in_hog).sum())})"))
+        extra.append(Row(f"{short}: SYNC out, GIL held", _stats(sync_all[in_hog])))
     for key, what in (("append", "append in flight"), ("status", "status in flight"),
                       ("quiet", "no request")):
         m = act[key]
         extra.append(Row(f"{short}: start, {what}", _stats(start[m]), note="no ticks"))
-    for key, what in (("append", "append in flight"), ("quiet", "no request")):
-        extra.append(Row(f"{short}: Python begins, {what}", _stats(py[act[key]]),
-                         note="no ticks"))
     wall = duration_s
     client = {"appends": len(log.appends), "statuses": len(log.statuses),
               "append_hz": len(log.appends) / wall, "status_hz": len(log.statuses) / wall,
@@ -820,11 +849,14 @@ def _daemon_rows(label: str, data: dict[str, Any], log: ClientLog, idle0: int, t
               "max_depth": log.max_depth, "states": log.states, "fault": log.fault,
               "errors": log.errors,
               "append_rtt_ms": _rtt(log.appends), "status_rtt_ms": _rtt(log.statuses)}
-    daemon = {"path": "C fast path" if fast else "Python", "ticks_window": hi - lo,
-              "snapshot_since_start": snap,
+    daemon = {"path": "Python transport" if bool(data["transport"]) else "bus socket",
+              "ticks_window": hi - lo, "snapshot_since_start": snap,
+              "gil_hogs": int(len(data["hogs"])) if "hogs" in data else 0,
+              "cycles_in_hog": int(in_hog.sum()), "late_sync_in_hog": late_hog,
+              "late_sync_outside": late_else,
+              "compute_us": json.loads(str(data["compute_us"])),
               "counters": json.loads(str(data["counters"])), "bus": json.loads(str(data["bus"])),
-              "thread_cpu_s": json.loads(str(data["thread_cpu_s"])),
-              "warnings": json.loads(str(data["warnings"]))}
+              "thread_cpu_s": json.loads(str(data["thread_cpu_s"])), "warnings": warned}
     return rows, cycles, extra, client, daemon
 
 
@@ -874,7 +906,7 @@ def session_argv(args: Sequence[str]) -> list[str]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m servo_rt.daemon.bench_daemon")
+    ap = argparse.ArgumentParser(prog="python -m servo_rt.bench.daemon_jitter")
     sub = ap.add_subparsers(dest="what", required=True)
     s = sub.add_parser("serve", help="the daemon with per-tick timing samples (internal)")
     s.add_argument("--config")
@@ -886,9 +918,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     s.add_argument("--switch-interval", type=float)
     s.add_argument("--control-priority", type=int, default=0)
     s.add_argument("--fast", choices=("0", "1", "auto"), default="auto")
+    s.add_argument("--gil-hog", action="store_true")
     a = ap.parse_args(argv)
     return serve(a.config, a.socket, a.samples, a.record, a.priority, a.cpu, a.switch_interval,
-                 a.control_priority, fast={"0": False, "1": True, "auto": None}[a.fast])
+                 a.control_priority, fast={"0": False, "1": True, "auto": None}[a.fast],
+                 gil_hog=a.gil_hog)
 
 
 if __name__ == "__main__":
