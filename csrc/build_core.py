@@ -18,7 +18,7 @@ from cffi import FFI
 HERE = Path(__file__).resolve().parent
 # Headers whose types others use come first.
 CDEF_ORDER = ["types_cdef.h", "segment_cdef.h", "control_cdef.h", "axis_cdef.h", "rtloop_cdef.h",
-              "udpmc_cdef.h"]
+              "udpmc_cdef.h", "plant_cdef.h"]
 
 
 def cdef_headers() -> list[Path]:

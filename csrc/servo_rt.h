@@ -15,5 +15,6 @@
 #include "sim_cdef.h"
 #include "udpmc_cdef.h"
 #include "canio_cdef.h"
+#include "drivecycle_cdef.h"
 
 #endif

@@ -24,8 +24,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     p.add_argument("--config", help="plant.toml with [drive] and [plant] tables")
     p.add_argument("--log", help="write the drive's true state, one CSV row per SYNC")
     p.add_argument("--rt-priority", type=int, default=0, metavar="N",
-                   help="run the drive process SCHED_FIFO at priority N (1..99; a real drive "
+                   help="SCHED_FIFO at priority N (1..99) for the C cycle thread (--cycle c), or the "
+                   "whole process (--cycle python) (a real drive "
                    "is hard real-time; a warning if not permitted)")
+    p.add_argument("--cycle", choices=("auto", "c", "python"), default="auto",
+                   help="where the cyclic path (SYNC -> TPDOs, RPDOs, plant step) runs: a C "
+                   "thread that answers SYNC within microseconds (c; needs SocketCAN or "
+                   "udp_multicast), this Python process (python), or C where possible (auto, "
+                   "the default)")
     p.add_argument("-v", "--verbose", action="store_true")
     p.set_defaults(func=run)
 
@@ -39,13 +45,5 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"--node-id: {args.node_id} outside 1..127")
     cfg = DriveConfig.load(args.config) if args.config else DriveConfig()
     bus = open_bus(BusConfig(args.interface, args.channel, args.bitrate))
-    if args.rt_priority:
-        import os
-        import sys
-
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(args.rt_priority))
-        except (PermissionError, OSError, ValueError) as exc:
-            print(f"servo-rt plant: warning: SCHED_FIFO {args.rt_priority} not set: {exc}",
-                  file=sys.stderr)
-    return serve(bus, args.node_id, cfg, args.log)
+    return serve(bus, args.node_id, cfg, args.log, cycle=args.cycle,
+                 rt_priority=args.rt_priority)

@@ -116,7 +116,13 @@ def run_drive(bus: can.BusABC, drive: SimulatedDrive, stop: threading.Event,
         _send(bus, drive.poll(clock()))
 
 
-def serve(bus: can.BusABC, node_id: int, cfg: DriveConfig, log_path: str | None) -> int:
+def serve(bus: can.BusABC, node_id: int, cfg: DriveConfig, log_path: str | None,
+          cycle: str = "auto", rt_priority: int = 0) -> int:
+    """Run the drive on ``bus`` until SIGTERM/SIGINT. ``cycle``: "c" (the cyclic path in a C
+    thread, servo_rt.drive.ccycle; the bus must have a socket: SocketCAN or udp_multicast),
+    "python" (everything in this thread, SimulatedDrive), "auto" (C where possible)."""
+    import sys
+
     stop = threading.Event()
 
     def on_signal(signum: int, frame: object) -> None:
@@ -124,14 +130,60 @@ def serve(bus: can.BusABC, node_id: int, cfg: DriveConfig, log_path: str | None)
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
+    plant = make_plant(cfg)
+    use_c, why = choose_cycle(cycle, bus, plant)
+    if cycle == "c" and not use_c:
+        raise InputError(f"--cycle c: {why}")
     fh = open(log_path, "w", newline="") if log_path else None  # noqa: SIM115 (closed below)
     step_log = CsvStepLog(fh) if fh else None
-    drive = SimulatedDrive(node_id, cfg, make_plant(cfg), on_step=step_log)
     try:
-        run_drive(bus, drive, stop)
+        if use_c:
+            from servo_rt.bus.sockets import bus_socket
+            from servo_rt.drive.ccycle import CSimulatedDrive, make_cycle, run_drive_c
+
+            dc = make_cycle(bus_socket(bus), node_id, plant)
+            drive: SimulatedDrive = CSimulatedDrive(node_id, cfg, plant, on_step=step_log,
+                                                    cycle=dc)
+            log.info("drive %d: cyclic path in C", node_id)
+            try:
+                run_drive_c(drive, stop, priority=rt_priority,  # type: ignore[arg-type]
+                            warn=lambda w: print(f"servo-rt plant: warning: {w}",
+                                                 file=sys.stderr))
+            finally:
+                dc.close()
+        else:
+            if cycle == "auto":
+                log.info("drive %d: cyclic path in Python (%s)", node_id, why)
+            if rt_priority:
+                import os
+
+                try:
+                    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(rt_priority))
+                except (PermissionError, OSError, ValueError) as exc:
+                    print(f"servo-rt plant: warning: SCHED_FIFO {rt_priority} not set: {exc}",
+                          file=sys.stderr)
+            drive = SimulatedDrive(node_id, cfg, plant, on_step=step_log)
+            run_drive(bus, drive, stop)
     finally:
         if fh:
             fh.close()
         bus.shutdown()
     log.info("drive %d stopped: %s", node_id, drive.stats)
     return 0
+
+
+def choose_cycle(cycle: str, bus: object, plant: PlantPort) -> tuple[bool, str]:
+    """(use the C cycle, why not)."""
+    if cycle == "python":
+        return False, "--cycle python"
+    if cycle not in ("c", "auto"):
+        raise InputError(f"--cycle: {cycle!r} (c, python or auto)")
+    from servo_rt.bus.sockets import bus_socket
+    from servo_rt.drive.ccycle import c_plant_args
+
+    sock = bus_socket(bus)
+    if sock.fd is None:
+        return False, sock.why_not
+    if c_plant_args(plant) is None:
+        return False, f"the plant {type(plant).__name__} has no C model"
+    return True, ""
