@@ -312,11 +312,11 @@ class CSimulatedDrive(SimulatedDrive):
                                        (True, 0x1800, 0x1A00, N_TPDO)):
             for n in range(n_pdo):
                 layout = self._layout(comm0 + n, map0 + n)
-                key = ("pdo", tx, n)
-                if force or self._pushed.get(key) != layout:
+                pkey = ("pdo", tx, n)
+                if force or self._pushed.get(pkey) != layout:
                     cob, valid, trans, entries = layout
                     self.cyc.pdo(tx, n, cob, valid, trans, entries)
-                    self._pushed[key] = layout
+                    self._pushed[pkey] = layout
 
     def _layout(self, comm: int, mapping: int) -> tuple[int, bool, int, list[tuple[int, int]]]:
         cob = int(self.od.get(comm, 1))
