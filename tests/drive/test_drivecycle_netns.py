@@ -17,7 +17,7 @@ HIL = Path(__file__).resolve().parents[2] / "hil"
 if str(HIL) not in sys.path:
     sys.path.insert(0, str(HIL))
 
-from netns import UDP_MULTICAST_CHANNEL, NetNamespace, netns_available  # noqa: E402
+from netns import UDP_MULTICAST_CHANNEL, NetNamespace, netns_available
 
 _ok, _why = netns_available()
 pytestmark = [pytest.mark.netns, pytest.mark.skipif(not _ok, reason=_why)]
