@@ -435,6 +435,11 @@ class CSimulatedDrive(SimulatedDrive):
         self.drain_log()
         s = self._pull()
         self.stats.frames_dropped += int(s.stats.frames_dropped)
+        st = s.stats
+        if st.log_lost or st.rx_lost or st.ev_lost or st.send_errors:
+            log.warning("drive cycle: %d step records, %d frames, %d events lost (rings "
+                        "full), %d TPDO send errors", st.log_lost, st.rx_lost, st.ev_lost,
+                        st.send_errors)
 
 
 def run_drive_c(drive: CSimulatedDrive, stop: threading.Event,
