@@ -17,5 +17,6 @@
 #include "udpmc_cdef.h"
 #include "canio_cdef.h"
 #include "servo_cdef.h"
+#include "drivecycle_cdef.h"
 
 #endif
