@@ -61,10 +61,11 @@ def _report(bare: np.ndarray, fast: np.ndarray, py: np.ndarray) -> DaemonBenchRe
         return Row(name, _stats(x), "SCHED_FIFO 80", samples_ns=x,
                    typical_p99_us=typical_p99(x, PERIOD))
 
-    rows = [row("bare C", bare), row("daemon C path start", fast),
-            row("daemon Py path start", py)]
+    rows = [row("bare C", bare), row("servo thread, GIL hog start", fast),
+            row("servo thread, GIL hog SYNC out", fast + 20_000),
+            row("servo thread start", py)]
     return DaemonBenchReport(PERIOD, 30.0, 30.0, rows, [], [], {}, {}, {"cpus": 2},
-                             goal_row="daemon C path start")
+                             goal_row="servo thread, GIL hog")
 
 
 def test_goal_is_judged_on_the_goal_row_and_says_the_typical_second(tmp_path) -> None:
@@ -77,16 +78,20 @@ def test_goal_is_judged_on_the_goal_row_and_says_the_typical_second(tmp_path) ->
     assert g == pytest.approx(rep.latency[1].stats.p99_us / rep.latency[0].stats.p99_us)
     assert not ok
     r = rep.ratios()
-    assert r["daemon C path start"]["p99 1s"] == pytest.approx(1.0, abs=0.05)
-    assert r["daemon Py path start"]["p99 1s"] == pytest.approx(4.0, rel=1e-6)
+    assert r["servo thread, GIL hog start"]["p99 1s"] == pytest.approx(1.0, abs=0.05)
+    assert r["servo thread start"]["p99 1s"] == pytest.approx(4.0, rel=1e-6)
     text = rep.table()
     assert "NOT met" in text and "p99 of a typical second: 1.0" in text
     path = tmp_path / "s.npz"
     rep.write_samples(path)
     z = np.load(path)
-    assert np.array_equal(z["latency/daemon C path start"], fast)
+    assert np.array_equal(z["latency/servo thread, GIL hog start"], fast)
     rep2 = _report(bare, bare, py)
     assert rep2.goal() == (1.0, True) and "-> met" in rep2.table()
+    # the SYNC-out goal: 20 us later than the bare loop's 30 us p99 is 1.67x, above 1.5x
+    gs, oks = rep2.sync_goal()
+    assert gs == pytest.approx(rep2.latency[2].stats.p99_us / rep2.latency[0].stats.p99_us)
+    assert 1.5 < gs < 1.8 and not oks
 
 
 def test_regular_stream_waypoints_carry_the_exact_derivatives() -> None:

@@ -22,7 +22,7 @@ from servo_rt.cia402.units import Scaling
 from servo_rt.core import Axis, ffi, lib
 from servo_rt.core.control import PidParams
 from servo_rt.daemon import exchange as exch
-from servo_rt.daemon.exchange import PdoExchange, LoopLimits
+from servo_rt.daemon.exchange import LoopLimits, PdoExchange
 from servo_rt.errors import InputError
 
 from .peer import PeerEnds
@@ -415,12 +415,12 @@ def test_the_bus_socket_where_there_is_one_else_the_python_transport(
         ep = bus_endpoint(bus, "auto", "axis.toml")      # virtual has no socket: bridged
         assert ep.transport is not None and "Python transport" in ep.how
         ep.close()
-        with pytest.raises(InputError, match="loop.exchange.*required.*SocketcanBus"):
+        with pytest.raises(InputError, match="loop.exchange.*required.*VirtualBus, which has no socket"):
             bus_endpoint(bus, "c", "axis.toml")
         monkeypatch.setenv(exch.ENV, "auto")
         assert exch.wanted(None, "c") is None
         bus_endpoint(bus, "c", "axis.toml").close()
-        with pytest.raises(InputError, match="SocketcanBus"):
+        with pytest.raises(InputError, match="no socket for C"):
             bus_endpoint(bus, "auto", "axis.toml", fast=True)
         monkeypatch.setenv(exch.ENV, "1")
         with pytest.raises(InputError, match="required"):

@@ -19,11 +19,12 @@ import can
 import pytest
 from can.interfaces.udp_multicast.utils import pack_message, unpack_message
 
+from servo_rt.bus.sockets import UdpGroup
 from servo_rt.canopen.master import default_plan
 from servo_rt.cia402.units import Scaling
 from servo_rt.core import Axis, lib
 from servo_rt.core.control import PidParams
-from servo_rt.daemon.exchange import PdoExchange, LoopLimits, UdpGroup
+from servo_rt.daemon.exchange import LoopLimits, PdoExchange
 from servo_rt.daemon.rt import RtLoop
 
 from .peer import PeerEnds

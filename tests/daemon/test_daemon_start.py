@@ -79,7 +79,6 @@ def test_threads_of_before_loop_start_before_the_loop_thread(rig: Daemon) -> Non
 
 def test_a_move_ends_at_its_target(tmp_path: Path) -> None:
     """At the example's 0.5 ms: the PID is tuned for it (at 2 ms the loop is unstable)."""
-    from servo_rt.daemon.protocol import Waypoint
 
     rig, bus, drive = _daemon(tmp_path, period_s=0.0005)
     try:

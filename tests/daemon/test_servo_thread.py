@@ -125,7 +125,7 @@ class Rig:
 
 def _exchange_node(pair: Pair, node: int, **lim: float):
     from servo_rt.canopen.master import default_plan
-    from servo_rt.daemon.exchange import PdoExchange, LoopLimits
+    from servo_rt.daemon.exchange import LoopLimits, PdoExchange
 
     return PdoExchange(pair.c.fileno(), node, default_plan(), SCALING, side="motor",
                         limits=LoopLimits(period_s=PERIOD, **lim),  # type: ignore[arg-type]

@@ -63,20 +63,22 @@ def test_plot_errors_name_the_file(tmp_path: Path, capsys) -> None:
 
 def test_recorder_keeps_latency_and_the_plot_draws_its_histogram(tmp_path: Path) -> None:
     """The recording carries each tick's wake-up latency; the plot gains a histogram panel."""
-    from types import SimpleNamespace
-
     from servo_rt.daemon.recorder import Recorder, load
+    from servo_rt.daemon.servo import sample_dtype
     from servo_rt.daemon.state import State
     from servo_rt.plotting import load_recording, plot_recordings
 
-    ref = SimpleNamespace(q=1.0, v=0.0, a=0.0, j=0.0, s=0.0)
-    out = SimpleNamespace(ref=ref, q_cmp=1.0, error=0.0, tau_ff=0.0, tau_p=0.0, tau_i=0.0,
-                          tau_d=0.0, status=0)
     rec = Recorder(tmp_path / "r.npz")
     lat = np.random.default_rng(1).lognormal(3.0, 0.6, 3000)  # us
-    for k, l_us in enumerate(lat):
-        rec.push(k, k * 0.0005, out, 1.0, 0.0, 0.0, 0.0, State.ENABLED, True, int(l_us * 1e3))
+    s = np.zeros(len(lat), sample_dtype())      # the servo thread's telemetry samples
+    s["index"] = np.arange(len(lat))
+    s["ref_q"] = s["q_cmp"] = s["meas"] = 1.0
+    s["fresh"] = 1
+    s["latency_ns"] = (lat * 1e3).astype(np.int64)
+    for part in np.array_split(np.arange(len(lat)), 7):    # as the mainline thread reads them
+        rec.push_samples(s[part], s["index"][part] * 0.0005, State.ENABLED)
     d = load(rec.save())
+    assert np.array_equal(d["k"], np.arange(len(lat))) and np.all(d["fresh"] == 1)
     assert np.allclose(d["latency_us"], np.floor(lat * 1e3) * 1e-3, rtol=1e-6)
     plain = plot_recordings([("a", {k: v for k, v in load_recording(tmp_path / "r.npz").items()
                                     if k != "latency_us"})], tmp_path / "plain.png")

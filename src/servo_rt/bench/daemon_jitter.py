@@ -144,8 +144,9 @@ def serve(config: str | None, socket_path: str, samples_path: str, record_ticks:
     assert servo is not None
     L = servo.cdata.loop
     st = d.status()
-    np.savez(samples_path, **{k: servo.samples_in_order(k) for k in
-                              ("wake", "start", "cycle", "work", "sync_out")},
+    arrays: dict[str, Any] = {k: servo.samples_in_order(k) for k in
+                              ("wake", "start", "cycle", "work", "sync_out")}
+    np.savez(samples_path, **arrays,
              transport=np.int64(d.endpoint is not None and d.endpoint.transport is not None),
              start_ns=np.int64(L.start_ns), period_ns=np.int64(L.period_ns),
              hogs=np.array(hogs, dtype=np.int64).reshape(-1, 2),
@@ -742,12 +743,12 @@ def run_session(period_s: float = 0.0005, duration_s: float = 30.0, *,
         for phase in ("before", "daemon", "after"):
             if phase == "daemon":
                 for name in paths:
-                    for h in hog:
-                        say(f"daemon, {name} path, GIL hog {'on' if h else 'off'}:")
-                        runs.append((name, h, *_daemon_phase(
+                    for hog_on in hog:
+                        say(f"daemon, {name} path, GIL hog {'on' if hog_on else 'off'}:")
+                        runs.append((name, hog_on, *_daemon_phase(
                             work, config, period_s, duration_s, idle_s, priority, cpu,
                             plant_priority, status_hz, append_dt, switch_interval_s,
-                            control_priority, say, fast=PATHS[name], hog=h)))
+                            control_priority, say, fast=PATHS[name], hog=hog_on)))
                 continue
             say(f"{phase}: bare C loop ({n_half} ticks)")
             bare_parts.append(run_bare(period_s, n_half, rt))
@@ -780,9 +781,9 @@ def run_session(period_s: float = 0.0005, duration_s: float = 30.0, *,
     extra: list[Row] = []
     clients: dict[str, Any] = {}
     daemons: dict[str, Any] = {}
-    for name, h, data, log, idle0, t0, t1 in runs:
-        label = LABEL[name] + (", GIL hog" if h else "")
-        key = name + (" + GIL hog" if h else "")
+    for name, hog_on, data, log, idle0, t0, t1 in runs:
+        label = LABEL[name] + (", GIL hog" if hog_on else "")
+        key = name + (" + GIL hog" if hog_on else "")
         lat, cyc, ext, clients[key], daemons[key] = _daemon_rows(
             label, data, log, idle0, t0, t1, period_s, priority, duration_s)
         if bool(data["transport"]) == PATHS[name]:
@@ -851,7 +852,7 @@ def _daemon_rows(label: str, data: dict[str, Any], log: ClientLog, idle0: int, t
               "append_rtt_ms": _rtt(log.appends), "status_rtt_ms": _rtt(log.statuses)}
     daemon = {"path": "Python transport" if bool(data["transport"]) else "bus socket",
               "ticks_window": hi - lo, "snapshot_since_start": snap,
-              "gil_hogs": int(len(data["hogs"])) if "hogs" in data else 0,
+              "gil_hogs": len(data["hogs"]) if "hogs" in data else 0,
               "cycles_in_hog": int(in_hog.sum()), "late_sync_in_hog": late_hog,
               "late_sync_outside": late_else,
               "compute_us": json.loads(str(data["compute_us"])),

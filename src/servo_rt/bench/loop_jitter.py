@@ -27,7 +27,6 @@ import math
 import platform
 import re
 import shutil
-import struct
 import subprocess
 import sys
 import threading

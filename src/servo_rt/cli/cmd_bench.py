@@ -1,7 +1,8 @@
 """``servo-rt bench loop``: loop jitter of this machine, like LinuxCNC's latency-test.
 
-Runs, at one period and in one run: the bare C clock_nanosleep loop, the daemon's Python loop
-thread (idle, then with busy Python threads beside it) and cyclictest (if installed), then
+Runs, at one period and in one run: the bare C clock_nanosleep loop, the daemon's C servo
+thread (idle, then with busy Python threads and a GIL hog beside it) and cyclictest (if
+installed), then
 prints p50 / p99 / p99.9 / max latency and overruns in us with the ratios to the bare loop,
 and writes a JSON report and, with matplotlib, a histogram PNG.
 """
@@ -26,7 +27,7 @@ from servo_rt.inputs import (
     output_file,
 )
 
-PATHS = ("fast", "python")
+PATHS = ("socket", "transport", "fast", "python")   # the last two: old names of the first
 
 
 #: estimated bytes kept per loop tick and scenario (latency, work and cycle samples, int64,
@@ -73,7 +74,6 @@ def run_loop(args: argparse.Namespace) -> int:
     if args.period > 0.1:
         raise InputError(f"--period: {args.period} s is not a servo period (<= 0.1 s)")
     _cpu(args.cpu)
-    non_negative("--switch-interval", args.switch_interval)
     _outputs(args)
     check_memory("--duration", 4 * args.duration / args.period, TICK_BYTES, "tick samples",
                  hint=f"{args.duration:g} s per scenario at {args.period:g} s")
@@ -84,7 +84,7 @@ def run_loop(args: argparse.Namespace) -> int:
 
     report = run_benchmark(args.period, args.duration, busy=args.busy, priority=args.priority,
                            cpu=args.cpu, mlock=not args.no_mlock, rounds=args.rounds,
-                           switch_interval_s=args.switch_interval, cyclictest=not args.no_cyclictest,
+                           cyclictest=not args.no_cyclictest,
                            progress=progress)
     return _emit(report, args, "loop")
 
@@ -94,9 +94,11 @@ DAEMON_DOC = """Jitter of the real daemon loop while a client streams waypoints 
 In one run: the bare C clock_nanosleep loop and cyclictest (half of --baseline before, half
 after), and between them the simulated drive (servo-rt plant) and the daemon in their own
 processes, this process streaming `append` requests (a continuous back-and-forth stream of
-singular and regular waypoints) and polling `status`. Prints wake/start latency, cycle and work
-(p50, p99, p99.9, max, overruns) with the ratios to the bare loop (goal: the daemon's p99
-within 1.5x). udp_multicast runs only inside a private network namespace, which this command
+singular and regular waypoints) and polling `status`, once with no GIL hog and once with a
+Python thread of the daemon holding the GIL for 50 ms once a second. Prints the servo
+thread's start latency, SYNC out, cycle and work (p50, p99, p99.9, max, overruns) with the
+ratios to the bare loop (goals: start p99 within 1.2x, SYNC out p99 within 1.5x, with the
+hog on). udp_multicast runs only inside a private network namespace, which this command
 creates itself (needs root).
 """
 
@@ -109,7 +111,7 @@ def _daemon_argv(args: argparse.Namespace) -> list[str]:
            "--in-netns"]
     if args.baseline is not None:
         out += ["--baseline", repr(args.baseline)]
-    out += ["--path", args.path]
+    out += ["--path", args.path, "--gil-hog", args.gil_hog]
     for opt in ("config", "json", "plot", "samples"):
         v = getattr(args, opt)
         if v is not None:
@@ -136,17 +138,20 @@ def run_daemon(args: argparse.Namespace) -> int:
     _outputs(args)
     paths = _paths(args.path)
     for name in paths:
-        if name not in ("fast", "python"):
+        if name not in PATHS:
             raise InputError(f"--path: unknown exchange {name!r}{did_you_mean(name, PATHS)} "
-                             f"(one of {', '.join(PATHS)})")
+                             f"(one of {', '.join(PATHS[:2])})")
     if not paths:
-        raise InputError("--path: name at least one exchange (fast, python)")
+        raise InputError("--path: name at least one exchange (socket, transport)")
+    hogs = {"off": (False,), "on": (True,), "both": (False, True)}.get(args.gil_hog)
+    if hogs is None:
+        raise InputError(f"--gil-hog: {args.gil_hog!r}: one of off, on, both")
     if args.config is not None:
         from servo_rt.daemon.config import load_config
 
         load_config(input_file("--config", args.config))
     baseline = args.baseline if args.baseline is not None else args.duration
-    check_memory("--duration", len(paths) * (args.idle + args.duration + 60) / args.period
+    check_memory("--duration", len(paths) * len(hogs) * (args.idle + args.duration + 60) / args.period
                  + 2 * baseline / args.period, DAEMON_TICK_BYTES, "tick samples",
                  hint=f"{args.duration:g} s at {args.period:g} s")
     if bd.needs_netns(args.config) and not bd.in_private_netns():
@@ -171,7 +176,7 @@ def run_daemon(args: argparse.Namespace) -> int:
                             idle_s=args.idle, priority=args.priority, cpu=args.cpu,
                             plant_priority=args.plant_priority, status_hz=args.status_hz,
                             config=args.config, cyclictest=not args.no_cyclictest,
-                            paths=paths, progress=progress)
+                            paths=paths, hog=hogs, progress=progress)
     if args.samples is not None:
         report.write_samples(args.samples)
         print(f"wrote {args.samples}", file=sys.stderr)
@@ -179,7 +184,7 @@ def run_daemon(args: argparse.Namespace) -> int:
 
 
 def _paths(spec: str) -> tuple[str, ...]:
-    """--path: 'fast,python' -> ('fast', 'python'); names checked by run_session."""
+    """--path: 'socket,transport' -> ('socket', 'transport')."""
     return tuple(x.strip() for x in spec.split(",") if x.strip())
 
 
@@ -202,7 +207,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("bench", help="benchmarks of this machine (loop jitter, daemon jitter)",
                        description=__doc__.splitlines()[0])
     bsub = p.add_subparsers(dest="bench", metavar="WHAT", required=True)
-    lp = bsub.add_parser("loop", help="loop latency: bare C vs Python loop thread vs cyclictest",
+    lp = bsub.add_parser("loop", help="loop latency: bare C vs the C servo thread vs cyclictest",
                          description=__doc__)
     lp.add_argument("--period", type=_positive(float, "--period"), default=0.0005,
                     help="loop period in s (default 0.0005 = 2 kHz)")
@@ -215,8 +220,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     lp.add_argument("--priority", type=int, default=80,
                     help="SCHED_FIFO priority of the loops (0: SCHED_OTHER; default 80)")
     lp.add_argument("--cpu", type=int, default=-1, help="pin the loops to this CPU")
-    lp.add_argument("--switch-interval", type=float, default=2e-5,
-                    help="sys.setswitchinterval while the Python loop runs, s (default 2e-5; 0: keep 5 ms)")
     lp.add_argument("--no-mlock", action="store_true", help="do not mlockall")
     lp.add_argument("--no-cyclictest", action="store_true", help="skip cyclictest")
     lp.add_argument("--json", type=Path, help="write the JSON report here")
@@ -246,10 +249,15 @@ def register(sub: argparse._SubParsersAction) -> None:
                          "the daemon's other threads, the simulated drive and the client off it")
     dp.add_argument("--status-hz", type=_positive(float, "--status-hz"), default=20.0,
                     help="status polls per s (default 20)")
-    dp.add_argument("--path", default="fast,python",
-                    help="the daemon's cyclic exchange, one run each, in this order: 'fast' (C, "
-                         "one call per tick: the default of servo-rt run), 'python'; the goal "
-                         "is judged on the first (default fast,python)")
+    dp.add_argument("--path", default="socket",
+                    help="how the servo thread reaches the bus, one run each, in this order: "
+                         "'socket' (the bus's own socket: the default of servo-rt run on "
+                         "SocketCAN and udp_multicast), 'transport' (the Python transport of "
+                         "buses without a socket); the goal is judged on the first "
+                         "(default socket)")
+    dp.add_argument("--gil-hog", default="both",
+                    help="the GIL-hog phase: 'off', 'on' or 'both' (one run without, then one "
+                         "with; default both)")
     dp.add_argument("--config", help="daemon axis.toml (default: the example for the "
                     "simulated drive, udp_multicast)")
     dp.add_argument("--no-cyclictest", action="store_true", help="skip cyclictest")

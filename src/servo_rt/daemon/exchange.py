@@ -7,22 +7,23 @@ following error, saturation). The servo thread (csrc/servo.c, :mod:`servo_rt.dae
 runs it for every axis of every bus; ``srt_can_cycle`` runs it for one axis in one call
 (tests, tools). It is built from plain values: a PDO plan, a Scaling and limits.
 
-:func:`bus_socket` finds the file descriptor of python-can's SocketcanBus (bound to one
-interface) or UdpMulticastBus, on which the C cycle reads and writes frames directly; for any
-other python-can interface :mod:`servo_rt.daemon.transport` bridges it to a socketpair.
+:func:`servo_rt.bus.sockets.bus_socket` finds the file descriptor of python-can's
+SocketcanBus (bound to one interface) or UdpMulticastBus, on which the C cycle reads and
+writes frames directly; for any other python-can interface :mod:`servo_rt.daemon.transport`
+bridges it to a socketpair.
 """
 from __future__ import annotations
 
 import logging
 import math
 import os
-import socket
 import time
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import can
 
+from servo_rt.bus.sockets import UdpGroup
 from servo_rt.canopen.master import MAPPABLE, PdoPlan
 from servo_rt.canopen.od import DataType
 from servo_rt.canopen.pdo import pdo_cob_id
@@ -189,51 +190,6 @@ class PdoExchange:
         return out
 
 
-# ------------------------------------------------------------------------------ DriveLink glue
-@dataclass(frozen=True)
-class UdpGroup:
-    """The multicast group python-can's udp_multicast bus sends to."""
-
-    family: int         # 4 or 6
-    address: str        # e.g. "239.74.163.2"
-    port: int
-
-    def address_bytes(self) -> bytes:
-        return socket.inet_pton(socket.AF_INET if self.family == 4 else socket.AF_INET6,
-                                self.address)
-
-
-def bus_socket(bus: object) -> tuple[int | None, UdpGroup | None, str]:
-    """(fd, None, "") of python-can's SocketcanBus bound to one interface, (fd, group, "") of
-    its UdpMulticastBus, else (None, None, why not)."""
-    if type(bus).__name__ == "UdpMulticastBus":
-        mc = getattr(bus, "_multicast", None)
-        sock = getattr(mc, "_socket", None)
-        try:
-            group = UdpGroup(int(mc.ip_version), str(mc.group), int(mc.port))  # type: ignore
-            group.address_bytes()
-            return sock.fileno(), group, ""   # type: ignore[union-attr]
-        except (AttributeError, OSError, TypeError, ValueError) as exc:
-            return None, None, (f"this python-can's UdpMulticastBus does not show its socket "
-                                f"and group as 4.x does ({exc})")
-    fd, why = socketcan_fd(bus)
-    return fd, None, why
-
-
-def socketcan_fd(bus: object) -> tuple[int | None, str]:
-    """(fd, "") of python-can's SocketcanBus bound to one interface, else (None, why not)."""
-    if type(bus).__name__ != "SocketcanBus" or not hasattr(bus, "socket"):
-        return None, f"the bus is {type(bus).__name__}, not python-can's SocketcanBus"
-    if not getattr(bus, "channel", ""):
-        return None, "the SocketcanBus is not bound to one interface (channel '')"
-    if getattr(bus, "_filters", None) and not getattr(bus, "_is_filtered", False):
-        return None, "the SocketcanBus filters in software (the kernel refused its filters)"
-    try:
-        return bus.socket.fileno(), ""   # type: ignore[attr-defined]
-    except (OSError, ValueError) as exc:
-        return None, f"no socket: {exc}"
-
-
 def wanted(fast: bool | None, configured: str = "auto") -> bool | None:
     """Whether the servo thread must use the bus's own socket: True required (``[loop]
     exchange = "c"``), False never (``"python"``: the Python transport bridges the bus even
@@ -255,5 +211,4 @@ def guard_name(code: int) -> str:
     return GUARD_NAMES.get(code, str(code))
 
 
-__all__ = ["ENV", "PdoExchange", "LoopLimits", "UdpGroup",
-           "bus_socket", "guard_name", "socketcan_fd", "wanted"]
+__all__ = ["ENV", "LoopLimits", "PdoExchange", "guard_name", "wanted"]

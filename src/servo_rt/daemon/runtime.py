@@ -448,5 +448,11 @@ def run_daemon(cfg: DaemonConfig, *, record: str | None = None, boot_timeout: fl
     return daemon
 
 
-__all__ = ["Daemon", "MoveOptions", "STATUS", "feedforward_of", "install_signal_handlers",
-           "run_daemon"]
+__all__ = [
+    "STATUS",
+    "Daemon",
+    "MoveOptions",
+    "feedforward_of",
+    "install_signal_handlers",
+    "run_daemon",
+]

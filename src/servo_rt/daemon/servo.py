@@ -44,7 +44,7 @@ WARNINGS = {lib.SRT_SV_WARN_FIFO: "SCHED_FIFO refused (no CAP_SYS_NICE / RLIMIT_
 POLICIES = {"skip": lib.SRT_OVERRUN_SKIP, "catch-up": lib.SRT_OVERRUN_CATCHUP}
 
 
-def _sample_dtype() -> np.dtype:
+def sample_dtype() -> np.dtype:
     """numpy view of srt_servo_sample (the field offsets cffi computed for the C struct)."""
     t = ffi.typeof("srt_servo_sample")
     codes = {"uint64_t": "<u8", "int64_t": "<i8", "double": "<f8", "int32_t": "<i4"}
@@ -133,7 +133,7 @@ class ServoThread:
         self._gen = 0
         self._post_lock = threading.Lock()
         self._status = ffi.new("srt_servo_status *")
-        self._sample_dtype = _sample_dtype()
+        self._sample_dtype = sample_dtype()
         self._sample_buf = np.zeros(4096, self._sample_dtype)
         self._frame_buf = ffi.new("srt_servo_frame[]", 256)
 
@@ -210,11 +210,11 @@ class ServoThread:
         """A copy of one axis' part of the status block, as Python values."""
         st = self.status()
         a = st.ax[i]
-        return AxisStatus(**{name: (float(getattr(a, name)) if isinstance(getattr(a, name), float)
-                                    else int(getattr(a, name)))
-                             for name, _ in ffi.typeof("srt_servo_axis_status").fields
-                             if name != "ref"},
-                          ref=(a.ref.q, a.ref.v, a.ref.a, a.ref.j, a.ref.s))
+        values: dict[str, Any] = {
+            name: (float(getattr(a, name)) if isinstance(getattr(a, name), float)
+                   else int(getattr(a, name)))
+            for name, _ in ffi.typeof("srt_servo_axis_status").fields if name != "ref"}
+        return AxisStatus(**values, ref=(a.ref.q, a.ref.v, a.ref.a, a.ref.j, a.ref.s))
 
     def samples(self) -> np.ndarray:
         """The per-tick samples published since the last call (a structured array, oldest
@@ -293,5 +293,5 @@ def fault_name(code: int) -> str:
     return FAULTS.get(code, str(code))
 
 
-__all__ = ["COMMANDS", "FAULTS", "MODES", "ServoSettings", "ServoThread", "fault_name",
-           "mode_name"]
+__all__ = ["COMMANDS", "FAULTS", "MODES", "AxisStatus", "ServoSettings", "ServoThread",
+           "fault_name", "mode_name", "sample_dtype"]

@@ -1,7 +1,7 @@
 """How the C servo thread reaches a python-can bus.
 
 On python-can's SocketcanBus (bound to one interface) and UdpMulticastBus the servo thread
-reads and writes the bus's own socket (:func:`servo_rt.daemon.exchange.bus_socket`). Any other
+reads and writes the bus's own socket (:func:`servo_rt.bus.sockets.bus_socket`). Any other
 interface (``virtual``, vendor USB adapters without a file descriptor) is bridged by
 :class:`PythonTransport`: a socketpair whose one end the servo thread uses like a CAN_RAW
 socket (``struct can_frame`` records), and two Python threads that move frames between the
@@ -19,7 +19,8 @@ from dataclasses import dataclass
 
 import can
 
-from servo_rt.daemon.exchange import UdpGroup, bus_socket, wanted
+from servo_rt.bus.sockets import UdpGroup, bus_socket
+from servo_rt.daemon.exchange import wanted
 from servo_rt.errors import InputError
 
 log = logging.getLogger("servo_rt.daemon")
@@ -125,7 +126,8 @@ def bus_endpoint(bus: can.BusABC, configured: str, source: str,
     no socket the C cycle can use."""
     want = wanted(fast, configured)
     if want is not False:
-        fd, udp, why = bus_socket(bus)
+        sock = bus_socket(bus)
+        fd, udp, why = sock.fd, sock.udp, sock.why_not
         if fd is not None:
             how = "udp_multicast socket" if udp else "SocketCAN socket"
             return BusEndpoint(fd, udp, None, f"C on the {how} (fd {fd})")

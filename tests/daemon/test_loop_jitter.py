@@ -6,9 +6,9 @@ import json
 import numpy as np
 import pytest
 
+from servo_rt.bench import loop_jitter as jitter
 from servo_rt.cli.cmd_ctl import parse_waypoint_arg
 from servo_rt.cli.main import main
-from servo_rt.daemon import jitter
 from servo_rt.daemon.controller import FakeController
 from servo_rt.daemon.rt import LatencyStats
 from servo_rt.daemon.server import ControlServer
@@ -44,15 +44,17 @@ def test_latency_stats_nearest_rank():
 def test_tiny_run_report_structure(tmp_path):
     rep = jitter.run_benchmark(0.001, 0.02, busy=1, priority=0, mlock=False, cyclictest=False,
                                dma_latency=False)
-    assert [r.name for r in rep.results] == ["bare C", "python", "python + 1 busy"]
-    assert all(r.ticks == 20 for r in rep.results)
+    assert [r.name for r in rep.results] == ["bare C", "servo thread", "servo thread + 1 busy"]
+    # the bare loop runs exactly n ticks; the servo thread at least n (it is stopped from
+    # outside once it has done them)
+    assert rep.results[0].ticks == 20 and all(r.ticks >= 20 for r in rep.results[1:])
     text = rep.table()
-    assert "ratio to the bare C loop" in text and "python + 1 busy" in text
+    assert "ratio to the bare C loop" in text and "servo thread + 1 busy" in text
     out = tmp_path / "r.json"
     rep.write_json(out)
     doc = json.loads(out.read_text())
-    assert set(doc["ratios_to_bare"]) == {"python", "python + 1 busy"}
-    assert doc["results"][1]["wake_us"]["n"] == 20 and doc["results"][0]["histogram_us"]
+    assert set(doc["ratios_to_bare"]) == {"servo thread", "servo thread + 1 busy"}
+    assert doc["results"][1]["wake_us"]["n"] >= 20 and doc["results"][0]["histogram_us"]
 
 
 def test_waypoint_arguments():
