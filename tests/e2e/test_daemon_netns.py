@@ -87,13 +87,16 @@ def _move(r: Any, q: float, T: float) -> dict[str, Any]:
 
 # ============================================================================ 1 + 2: lockstep run
 def _with_exchange(cfg: dict[str, Any], exchange: str) -> dict[str, Any]:
-    """cfg with [loop] exchange set: "c" (the C fast path, one call per tick) or "python"."""
+    """cfg with [loop] exchange set: "c" (the servo thread on the bus's socket) or "python"
+    (the servo thread through the Python transport)."""
     return {**cfg, "loop": {**cfg.get("loop", {}), "exchange": exchange}}
 
 
 def _check_exchange(r: Any, exchange: str) -> None:
-    """The daemon ran the exchange asked for (it logs the fast path at start)."""
-    assert ("CAN fast path on" in r.daemon_output()) == (exchange == "c"), r.daemon_output()
+    """The daemon ran the exchange asked for (it logs how the servo thread reaches the bus)."""
+    want = "servo thread on: C on the" if exchange == "c" else \
+        "servo thread on: C through the Python transport"
+    assert want in r.daemon_output(), r.daemon_output()
 
 
 @pytest.fixture(scope="module", params=["c", "python"])

@@ -40,7 +40,7 @@ def test_daemon_move_with_the_c_fast_path_over_vcan0(tmp_path: Path) -> None:
     r, out, output = run_guest_in_vm(GUEST, tmp_path, NAME, VM_TIMEOUT)
     log = KEEP / f"candump-{NAME}.log"
     res, daemon_out, rows, err = check_vm_daemon_run(r, out, output)
-    assert "CAN fast path on" in daemon_out, daemon_out[-3000:]
+    assert "servo thread on: C on the SocketCAN socket" in daemon_out, daemon_out[-3000:]
     st = res["status"]
     assert st["bus"]["cycles"] >= st["loop"]["ticks"] - 2 > 0, (st["bus"], st["loop"])
     print(f"\nVM: {r.duration:.0f} s; final position (mean of the last 1 s) {err:+.4g} rad ({err / RAD_PER_COUNT:+.0f} "

@@ -12,10 +12,12 @@ from typing import Any
 
 import numpy as np
 
+from servo_rt.core.ffi import lib
 from servo_rt.daemon.state import State
 
 BLOCK = 20_000
 STATE_CODES = {s: i for i, s in enumerate(State)}
+FAULT_MODE = lib.SRT_AX_FAULT     # srt_servo_sample.mode of a latched fault
 
 DTYPE = np.dtype([
     ("k", "<i8"), ("t", "<f8"),                       # tick index, control time (s)
@@ -46,7 +48,8 @@ class Recorder:
 
     def push_samples(self, s: np.ndarray, t: np.ndarray, state: State) -> None:
         """Rows from the servo thread's samples (``ServoThread.samples()``, one axis) with
-        their control times ``t`` (s); the daemon's state at the time they were read."""
+        their control times ``t`` (s). ``state``: the daemon's state when they were read; a
+        row whose cycle latched a fault in C is FAULT from that cycle on."""
         keep = s["index"] % self.decimation == 0
         s, t = s[keep], t[keep]
         code = STATE_CODES[state]
@@ -67,7 +70,7 @@ class Recorder:
                              ("link_q", "link_q"), ("status", "tick_status"),
                              ("fresh", "fresh")):
                 b[dst] = part[src]
-            b["state"] = code
+            b["state"] = np.where(part["mode"] == FAULT_MODE, STATE_CODES[State.FAULT], code)
             b["latency_us"] = part["latency_ns"] * 1e-3
             self.n += m
             s, t = s[m:], t[m:]

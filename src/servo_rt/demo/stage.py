@@ -114,13 +114,12 @@ def _loop_line(loop: dict[str, Any]) -> str:
         s = loop.get(name) or {}
         return "/".join(f"{s.get(k, float('nan')):.0f}" for k in ("p50", "p99", "p999", "max"))
 
-    ex = {"c": "C exchange (one call per tick)", "python": "Python exchange"}.get(
-        str(loop.get("exchange")), "exchange ?")
+    ex = str(loop.get("exchange") or "exchange ?")
     return (f"  daemon loop: {ex}, {loop.get('ticks')} ticks at "
             f"{loop.get('period_s', 0) * 1e6:g} us, "
             f"{loop.get('overruns')} overruns, {loop.get('missed')} deadlines skipped; "
-            f"p50/p99/p99.9/max in us: wake latency {q('wake_latency_us')}, start latency "
-            f"{q('start_latency_us')}, work {q('work_us')}, cycle {q('cycle_us')}")
+            f"p50/p99/p99.9/max in us: wake latency {q('wake_latency_us')}, SYNC out "
+            f"{q('sync_out_us')}, work {q('work_us')}, cycle {q('cycle_us')}")
 
 
 def report(out: Path, bus: str, runs: Sequence[MoveRun], res: dict[str, Any],
