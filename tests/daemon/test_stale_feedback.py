@@ -83,7 +83,7 @@ def _run(late: set[int], repeat_old: bool = False) -> tuple[np.ndarray, int, flo
                 axis.push(plan_septic([Waypoint(q0, 0, 0, 0, MOVE[1]),
                                        Waypoint(q0 + MOVE[0], 0, 0, 0)], t0=t_move))
             frames = pair.sent()
-            cw, pm = struct.unpack("<Hh", frames[0][1][:4])
+            _, pm = struct.unpack("<Hh", frames[0][1][:4])
             tau = pm * scaling.rated_torque / 1000.0
             taus.append(tau)
             m = plant.step(tau, PERIOD)

@@ -74,8 +74,13 @@ def test_plant_c_cycle_in_a_namespace(tmp_path: Path) -> None:
             assert "cyclic path in C" in err, err
         finally:
             bus.shutdown()
+    from servo_rt.drive.config import DriveConfig, example_plant_config_path
+
+    rated = DriveConfig.load(example_plant_config_path()).rated_torque_mNm / 1000  # N*m
     rows = read_step_log(log)
     assert [r["k"] for r in rows] == list(range(len(rows))) and len(rows) == 203
-    assert rows[-1]["state"] == "OPERATION_ENABLED" and rows[-1]["torque_cmd"] == 0.1
+    # 100 per mille of the default drive's (plant-sim.toml) rated torque
+    assert rows[-1]["state"] == "OPERATION_ENABLED"
+    assert rows[-1]["torque_cmd"] == pytest.approx(0.1 * rated, rel=1e-12)
     assert rows[-1]["motor_q"] > 0.0
 
