@@ -21,6 +21,7 @@ Threads (docs/threads.md has the whole picture):
 from __future__ import annotations
 
 import logging
+import math
 import signal
 import sys
 import threading
@@ -86,6 +87,7 @@ class Daemon:
         self.exchange: PdoExchange | None = None
         self._status: Any = None               # the last status copy (mainline thread)
         self._emcy_detail = ""
+        self._hb_from = math.inf                 # heartbeat checked from then on (monotonic s)
         self.counters: dict[str, int] = {"samples_lost": 0, "frames_lost": 0}
         self._mainline_thread: threading.Thread | None = None
         self._stop_mainline = threading.Event()
@@ -184,7 +186,8 @@ class Daemon:
             self._emcy_detail = f"EMCY {', '.join(codes)} from node {self.ax_cfg.node_id}"
             if self.sm.state is not State.FAULT:
                 self.servo.post("fault", 0, lib.SRT_FAULT_EMCY)
-        if self.sm.state is not State.FAULT and self.link.heartbeat_lost():
+        if self.sm.state is not State.FAULT and time.monotonic() >= self._hb_from and \
+                self.link.heartbeat_lost():
             self.servo.post("fault", 0, lib.SRT_FAULT_HEARTBEAT)
 
     def _telemetry(self, s: np.ndarray) -> None:
@@ -311,6 +314,10 @@ class Daemon:
         end = time.monotonic() + 5.0
         while not servo.running and time.monotonic() < end:
             time.sleep(0.001)
+        # the drive's heartbeats reach the master again from the servo thread's first cycle
+        # on (its start locks the memory: 0.1-0.4 s here); until one heartbeat timeout has
+        # passed after that, the consumer's last sighting is from the boot
+        self._hb_from = time.monotonic() + self.ax_cfg.heartbeat_timeout_s
         self.warnings = servo.warnings()
         for w in self.warnings:
             log.warning("real-time set-up: %s", w)
