@@ -296,6 +296,12 @@ void srt_canio_take(srt_canio *io, uint32_t i, const srt_rx_frame *f, int64_t st
     io->fb.stamp_ns = stamp;
     *received |= 1u << i;
     ++io->stats.tpdos;
+    if (i == 0) ++io->answers;
+}
+
+int srt_canio_owed(const srt_canio *io)
+{
+    return io->feedback_seen && io->answers < io->syncs;
 }
 
 static srt_link link_of(const srt_canio *io)
@@ -355,6 +361,19 @@ void srt_canio_step(srt_canio *io, srt_axis *ax, srt_tick_out *tick, double t, i
     /* the position: a fresh one, else the last one, marked stale (never fed to the PID) */
     int32_t guard = SRT_CAN_GUARD_NONE;
     int stale = 0;
+    if (io->answers > io->syncs) io->answers = io->syncs;      /* a drive that answers twice */
+    if ((got & 1u) && io->answers < io->syncs) {
+        /* an answer came, but not the one to the last SYNC (yet) */
+        if (++io->lag_runs >= 2) {
+            io->answers = io->syncs;                            /* the owed one was lost */
+            io->lag_runs = 0;
+            ++io->stats.resyncs;
+        } else {
+            got &= ~1u;
+        }
+    } else if (got & 1u) {
+        io->lag_runs = 0;
+    }
     if (got & 1u) {
         const double motor = (double)io->fb.position * io->rad_per_count;
         io->meas = io->link_side ? motor / io->gear_ratio : motor;
@@ -445,7 +464,7 @@ int srt_can_cycle(srt_canio *io, srt_axis *ax, srt_tick_out *tick, double t, int
         res->sys_where = 1;
         return SRT_E_SYS;
     }
-    if (io->wait_ns > 0 && !(got & 1u)) {
+    if (io->wait_ns > 0 && srt_canio_owed(io)) {
         const int64_t deadline = t_entry + io->wait_ns;
         for (;;) {
             const int64_t left = deadline - srt_rt_now_ns();
@@ -466,7 +485,7 @@ int srt_can_cycle(srt_canio *io, srt_axis *ax, srt_tick_out *tick, double t, int
                 res->sys_where = 1;
                 return SRT_E_SYS;
             }
-            if (got & 1u) break;
+            if (!srt_canio_owed(io)) break;
             if (pfd.revents & (POLLERR | POLLHUP | POLLNVAL)) break;
         }
     }
@@ -495,6 +514,7 @@ int srt_can_cycle(srt_canio *io, srt_axis *ax, srt_tick_out *tick, double t, int
         return SRT_E_SYS;
     }
     if (io->sync_overflow >= 2) io->sync_index = (io->sync_index + 1) % io->sync_overflow;
+    ++io->syncs;
     res->sync_counter = counter;
     res->sent = 2;
     res->done_ns = srt_rt_now_ns();

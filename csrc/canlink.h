@@ -33,6 +33,8 @@ int srt_link_send(const srt_link *l, uint32_t cob, uint32_t len, const uint8_t *
 
 /* Index of the TPDO of io with this COB-ID, or -1. */
 int srt_canio_tpdo_index(const srt_canio *io, uint32_t cob);
+/* 1 while the TPDO1 answering the last SYNC sent is owed (a TPDO1 has been seen before). */
+int srt_canio_owed(const srt_canio *io);
 /* Decode TPDO i of io from a received frame (a frame shorter than the mapping is counted as
  * dropped and ignored); sets bit i in *received. */
 void srt_canio_take(srt_canio *io, uint32_t i, const srt_rx_frame *f, int64_t stamp,

@@ -320,10 +320,10 @@ static int drain_bus(srt_servo *S, int32_t b, uint32_t *got)
     }
 }
 
-static int waiting_for(const srt_servo *S, const uint32_t *got)
+static int waiting_for(const srt_servo *S)
 {
     for (int32_t i = 0; i < S->n_axes; ++i)
-        if (!(got[i] & 1u) && S->axis[i].io->feedback_seen) return 1;
+        if (srt_canio_owed(S->axis[i].io)) return 1;
     return 0;
 }
 
@@ -337,7 +337,7 @@ static void receive(srt_servo *S, int64_t t_start, uint32_t *got, int32_t *bus_e
     if (S->wait_ns <= 0) return;
     const int64_t deadline = t_start + S->wait_ns;
     struct pollfd pfd[SRT_SERVO_MAX_BUSES];
-    while (waiting_for(S, got)) {
+    while (waiting_for(S)) {
         const int64_t left = deadline - srt_rt_now_ns();
         if (left <= 0) return;
         for (int32_t b = 0; b < S->n_buses; ++b)
@@ -418,6 +418,8 @@ static void send_bus(srt_servo *S, int32_t b, int final)
         B->last_errno = errno;
     } else {
         ++B->frames_out;
+        for (int32_t i = 0; i < S->n_axes; ++i)   /* each axis on the bus owes its TPDO1 */
+            if (S->axis[i].bus == b) ++S->axis[i].io->syncs;
     }
     if (B->sync_overflow >= 2) B->sync_index = (B->sync_index + 1) % B->sync_overflow;
 }

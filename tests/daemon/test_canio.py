@@ -245,7 +245,11 @@ def test_a_short_tpdo_is_dropped(pair: Pair) -> None:
 
 
 def test_a_late_tpdo1_is_waited_for_until_the_deadline(pair: Pair) -> None:
+    """The answer to the last SYNC is owed (a first cycle sent one): the cycle waits for it."""
     ex = exchange(pair, wait_s=30.0)     # a bound against hangs, not a timing claim
+    pair.put(0x181, tpdo1(SW_OE, 41))
+    assert ex.cycle(None, 0.0, False, False, 0).fresh == 1     # before any SYNC: the newest
+    pair.sent()
 
     def late() -> None:
         time.sleep(0.05)
@@ -260,6 +264,8 @@ def test_a_late_tpdo1_is_waited_for_until_the_deadline(pair: Pair) -> None:
 
 def test_without_tpdo1_the_wait_ends_at_the_deadline(pair: Pair) -> None:
     ex = exchange(pair, wait_s=0.002)
+    pair.put(0x181, tpdo1(SW_OE, 41))
+    ex.cycle(None, 0.0, False, False, 0)
     pair.put(0x281, struct.pack("<ih", 1, 2))                    # TPDO2 alone does not end it
     r = ex.cycle(None, 0.0, False, False, 0)
     assert r.fresh == 0 and r.received == 0b10 and r.sent == 2
@@ -333,9 +339,32 @@ def test_stale_feedback_holds_the_pid_then_zero_torque(pair: Pair) -> None:
     assert (r.ticked, exch.guard_name(r.guard), r.torque_permille, r.controlword) == \
         (0, "feedback-lost", 0, 0x0006)
     assert ex.stats.stale == 2
+    # the drive answers again: the first answer after the gap may answer an older SYNC (it
+    # stays stale); when the next one comes while one is still owed, those are given up
     pair.put(0x181, tpdo1(SW_OE, 1001))
     r = ex.cycle(ax, 5 * PERIOD, True, True, 0)
-    assert r.fresh == 1 and r.missing == 0 and r.guard == 0 and r.stale == 0
+    assert r.fresh == 0 and ex.stats.resyncs == 0
+    pair.put(0x181, tpdo1(SW_OE, 1002))
+    r = ex.cycle(ax, 6 * PERIOD, True, True, 0)
+    assert r.fresh == 1 and r.missing == 0 and r.stale == 0 and ex.stats.resyncs == 1
+    assert ex.feedback.position == 1002
+
+
+def test_an_answer_to_an_older_sync_is_not_taken_for_the_last_one(pair: Pair) -> None:
+    """After a stall (a catch-up burst) the TPDO that arrives may answer an earlier SYNC: the
+    measurement is fresh only when every SYNC sent has had its TPDO1."""
+    ex = exchange(pair)
+    pair.put(0x181, tpdo1(SW_OE, 1))
+    assert ex.cycle(None, 0.0, False, False, 0).fresh == 1              # SYNC 1 out
+    assert ex.cycle(None, PERIOD, False, False, 0).fresh == 0           # SYNC 2 out, none in
+    pair.put(0x181, tpdo1(SW_OE, 2))                                    # the answer to SYNC 1
+    r = ex.cycle(None, 2 * PERIOD, False, False, 0)                     # SYNC 3 out
+    assert r.fresh == 0 and r.received == 1 and ex.feedback.position == 2
+    pair.put(0x181, tpdo1(SW_OE, 3))                                    # SYNC 2's
+    pair.put(0x181, tpdo1(SW_OE, 4))                                    # SYNC 3's
+    r = ex.cycle(None, 3 * PERIOD, False, False, 0)
+    assert r.fresh == 1 and ex.feedback.position == 4 and ex.stats.resyncs == 0
+    assert r.position == SCALING.counts_to_motor_rad(4)
 
 
 def test_following_error_guard_zeroes_the_torque_of_that_tick(pair: Pair) -> None:
