@@ -60,7 +60,6 @@ class LoopSection:
     rt_priority: int = 80               # SCHED_FIFO 1..99 for the loop thread; 0: do not ask
     cpu: int = -1                       # CPU to pin the loop thread to; -1: no affinity
     mlockall: bool = True               # lock the process' memory (current and future)
-    disable_gc: bool = True             # no automatic garbage collection while the loop runs
     switch_interval_s: float = 2e-5     # sys.setswitchinterval while the loop runs; 0: keep
     feedback_timeout_ticks: int = 3     # ticks without a TPDO before FAULT (feedback lost)
     tpdo_wait: float = 0.3              # periods a tick waits for a TPDO that is not in yet
@@ -363,7 +362,6 @@ def _loop(t: _Table | None) -> LoopSection:
         rt_priority=t.integer("rt_priority", d.rt_priority, ge=0, le=99),
         cpu=t.integer("cpu", d.cpu, ge=-1, le=4095),
         mlockall=t.boolean("mlockall", d.mlockall),
-        disable_gc=t.boolean("disable_gc", d.disable_gc),
         switch_interval_s=t.number("switch_interval_s", d.switch_interval_s, ge=0.0, le=0.1),
         feedback_timeout_ticks=t.integer("feedback_timeout_ticks", d.feedback_timeout_ticks,
                                          ge=1, le=10_000),

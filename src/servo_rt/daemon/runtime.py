@@ -54,6 +54,7 @@ log = logging.getLogger("servo_rt.daemon")
 STATUS = {0: "ok", 1: "hold", 2: "starved", 3: "waiting"}
 MAINLINE_S = 0.002          # period of the mainline thread (s)
 LINK_CHECK_S = 0.004        # EMCY and heartbeat checked this often (s)
+EMCY_WAIT_S = 0.05          # a drive fault is reported with its EMCY, awaited this long (s)
 
 
 class Daemon:
@@ -88,6 +89,7 @@ class Daemon:
         self._status: Any = None               # the last status copy (mainline thread)
         self._emcy_detail = ""
         self._hb_from = math.inf                 # heartbeat checked from then on (monotonic s)
+        self._fault_pending_since: float | None = None   # a drive fault waiting for its EMCY
         self.counters: dict[str, int] = {"samples_lost": 0, "frames_lost": 0}
         self._mainline_thread: threading.Thread | None = None
         self._stop_mainline = threading.Event()
@@ -120,7 +122,10 @@ class Daemon:
         return self.motion.quick_stop(axis)
 
     def fault_reset(self, axis: str | None) -> dict[str, Any]:
-        return self.motion.fault_reset(axis)
+        reply = self.motion.fault_reset(axis)
+        self._emcy_detail = ""
+        self._fault_pending_since = None
+        return reply
 
     def telemetry(self) -> TelemetryRing | None:
         return self.ring
@@ -184,6 +189,7 @@ class Daemon:
         codes = self.link.new_emcy()
         if codes:
             self._emcy_detail = f"EMCY {', '.join(codes)} from node {self.ax_cfg.node_id}"
+            self._fault_pending_since = None
             if self.sm.state is not State.FAULT:
                 self.servo.post("fault", 0, lib.SRT_FAULT_EMCY)
         if self.sm.state is not State.FAULT and time.monotonic() >= self._hb_from and \
@@ -217,6 +223,8 @@ class Daemon:
         with self.lock:
             state = self.sm.state
             if a.fault and state is not State.FAULT:
+                if self._wait_for_emcy(st):
+                    return
                 reason, detail = self._fault_of(st, 0)
                 log.error("FAULT %s: %s (cycle %d)", reason.value, detail, int(a.fault_tick))
                 self.sm.fault(reason, detail)
@@ -232,6 +240,23 @@ class Daemon:
                 quick = self.sm.snapshot.quick
                 if (not quick and mode == lib.SRT_AX_RUN) or (quick and mode == lib.SRT_AX_OFF):
                     self.sm.stopped()
+
+    def _wait_for_emcy(self, st: Any) -> bool:
+        """A drive fault is reported with the drive's EMCY, which says why (it comes with the
+        fault bit or a few ms later): True while it is awaited (at most EMCY_WAIT_S). The
+        torque is already zero: the servo thread latched the fault in its cycle."""
+        a = st.ax[0]
+        origin = st.ax[int(a.fault_axis)] if int(a.fault) == lib.SRT_FAULT_GROUP and \
+            0 <= int(a.fault_axis) < int(st.n_axes) else a
+        if fault_name(int(origin.fault)) != "drive-fault" or self._emcy_detail:
+            return False
+        now = time.monotonic()
+        if self._fault_pending_since is None:
+            self._fault_pending_since = now
+        if now - self._fault_pending_since < EMCY_WAIT_S:
+            self._link_faults()
+            return not self._emcy_detail
+        return False
 
     def _fault_of(self, st: Any, i: int) -> tuple[FaultReason, str]:
         a = st.ax[i]
@@ -250,9 +275,7 @@ class Daemon:
             detail = (f"torque saturated at {lim.torque_nm:g} N*m for "
                       f"{lim.saturation_ticks(self.period) * self.period:g} s")
         elif name == "drive-fault":
-            codes = self.link.new_emcy()     # the drive says why in its EMCY
-            why = f"; EMCY {', '.join(codes)}" if codes else (
-                f"; {self._emcy_detail}" if self._emcy_detail else "")
+            why = f"; {self._emcy_detail}" if self._emcy_detail else ""   # the drive says why
             detail = f"drive statusword 0x{int(a.statusword):04X} (fault bit){why}"
         elif name == "emcy":
             detail = self._emcy_detail or "EMCY"
