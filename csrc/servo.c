@@ -178,6 +178,14 @@ static void latch(srt_servo *S, int32_t i, int32_t reason, int32_t origin)
     A->fault_axis = origin;
     A->fault_tick = S->cycles;
     A->engaged = 0;
+    switch (reason) {
+    case SRT_CAN_GUARD_FEEDBACK: A->fault_value = A->io->missing; break;
+    case SRT_CAN_GUARD_FOLLOWING: A->fault_value = A->out.error; break;
+    case SRT_CAN_GUARD_SATURATED: A->fault_value = A->io->saturated; break;
+    case SRT_CAN_GUARD_DRIVE_FAULT: A->fault_value = A->io->fb.statusword; break;
+    case SRT_FAULT_OVERRUN: A->fault_value = S->overrun_streak; break;
+    default: A->fault_value = 0.0; break;
+    }
 }
 
 static void hold_here(srt_servo_axis *A)
@@ -471,6 +479,7 @@ static void publish(srt_servo *S, const srt_tick_timing *tm, double t, int64_t s
         a->fault = A->fault;
         a->fault_axis = A->fault_axis;
         a->fault_tick = A->fault_tick;
+        a->fault_value = A->fault_value;
         a->engaged = A->engaged;
         a->tick_status = A->res.ticked ? A->res.tick_rc : SRT_HOLD;
         a->depth = srt_queue_depth(&A->ax->queue);

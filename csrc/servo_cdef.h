@@ -100,6 +100,8 @@ typedef struct srt_servo_axis {
     int32_t fault;          /* SRT_FAULT_* latched */
     int32_t fault_axis;     /* the axis whose fault latched this one */
     uint64_t fault_tick;
+    double fault_value;     /* what tripped, at that cycle: stale cycles (feedback), error
+                             * rad (following), statusword (drive fault), overruns in a row */
     uint32_t cw_prev;
     int32_t pending_fault;  /* a fault command to latch in this cycle */
     uint64_t stale_ticks;
@@ -124,6 +126,7 @@ typedef struct srt_servo_axis_status {
     int32_t fault;          /* SRT_FAULT_* */
     int32_t fault_axis;
     uint64_t fault_tick;
+    double fault_value;     /* see srt_servo_axis.fault_value */
     int32_t engaged;
     int32_t tick_status;    /* SRT_OK, SRT_HOLD, SRT_STARVED, SRT_WAITING (or < 0) */
     uint32_t depth;         /* segments queued */

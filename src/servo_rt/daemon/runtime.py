@@ -267,23 +267,24 @@ class Daemon:
         name = fault_name(code)
         lim = self.ax_cfg.limits
         node = self.ax_cfg.node_id
+        value = float(a.fault_value)         # latched in the cycle of the fault
         if name == "feedback-lost":
-            detail = f"no TPDO for {int(a.missing)} ticks"
+            detail = f"no TPDO for {int(value)} ticks"
         elif name == "following-error":
-            detail = f"|{float(a.error):.6g}| rad > {lim.following_error_rad:g} rad"
+            detail = f"|{value:.6g}| rad > {lim.following_error_rad:g} rad"
         elif name == "torque-saturated":
             detail = (f"torque saturated at {lim.torque_nm:g} N*m for "
                       f"{lim.saturation_ticks(self.period) * self.period:g} s")
         elif name == "drive-fault":
             why = f"; {self._emcy_detail}" if self._emcy_detail else ""   # the drive says why
-            detail = f"drive statusword 0x{int(a.statusword):04X} (fault bit){why}"
+            detail = f"drive statusword 0x{int(value):04X} (fault bit){why}"
         elif name == "emcy":
             detail = self._emcy_detail or "EMCY"
         elif name == "heartbeat-lost":
             detail = (f"no heartbeat from node {node} within "
                       f"{self.ax_cfg.heartbeat_timeout_s:g} s")
         elif name == "overrun":
-            detail = f"{self.cfg.loop.overrun_fault_after} overruns in a row"
+            detail = f"{int(value)} overruns in a row"
         else:
             detail = f"servo thread: {name} (code {code}, guard {int(a.guard)})"
             name = "internal"

@@ -88,6 +88,7 @@ class AxisStatus:
     fault: int
     fault_axis: int
     fault_tick: int
+    fault_value: float
     engaged: int
     tick_status: int
     depth: int
