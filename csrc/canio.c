@@ -520,24 +520,3 @@ int srt_can_cycle(srt_canio *io, srt_axis *ax, srt_tick_out *tick, double t, int
     res->done_ns = srt_rt_now_ns();
     return SRT_OK;
 }
-
-int srt_can_wait_cycle(srt_rtloop *L, int64_t prev_start_ns, srt_tick_timing *timing,
-                       srt_canio *io, srt_axis *ax, srt_tick_out *tick, double period_s,
-                       int32_t run, int32_t engaged, uint32_t cw_idle, srt_can_result *res)
-{
-    if (!L || !timing || !io || !res || !(isfinite(period_s) && period_s > 0.0))
-        return SRT_E_ARG;
-    const int64_t entry = srt_rt_now_ns();
-    const int rc = srt_rtloop_wait(L, prev_start_ns, timing);
-    if (rc != SRT_OK) {
-        memset(res, 0, sizeof *res);
-        res->sys_errno = rc == SRT_E_SYS ? errno : 0;
-        res->sys_where = 5;
-        res->entry_ns = entry;
-        return rc;
-    }
-    const int crc = srt_can_cycle(io, ax, tick, (double)timing->index * period_s, run, engaged,
-                                  cw_idle, res);
-    res->entry_ns = entry;
-    return crc;
-}

@@ -29,8 +29,8 @@
  * The fd is only used with recv/send/sendto/ppoll. Nothing allocates; the system calls are
  * the I/O itself. Units: rad, N*m, s, ns.
  *
- * srt_can_wait_cycle() is srt_rtloop_wait() and srt_can_cycle() in ONE call: the frames go
- * out right after the wake-up, whoever holds the GIL (cffi releases it for the call). */
+ * The servo thread (servo_cdef.h) runs the same decisions (srt_canio_step, canlink.h) for
+ * every axis of every bus; srt_can_cycle is the one-axis, one-call form (tests, tools). */
 
 #define SRT_CAN_TR_RAW       0      /* struct can_frame records */
 #define SRT_CAN_TR_UDPMC     1      /* python-can udp_multicast datagrams */
@@ -180,14 +180,12 @@ typedef struct srt_can_result {
     uint32_t sync_counter;      /* sent in SYNC (0: none) */
     int32_t sent;               /* frames sent (2 when all went out) */
     int32_t sys_errno;          /* errno of a failed recv/send/ppoll (rc SRT_E_SYS), else 0 */
-    int32_t sys_where;          /* 1 recv, 2 ppoll, 3 send RPDO1, 4 send SYNC, 5 sleep */
+    int32_t sys_where;          /* 1 recv, 2 ppoll, 3 send RPDO1, 4 send SYNC */
     int32_t stale;              /* the tick ran on a stale measurement: the PID held */
     int32_t _pad;
     double t;                   /* control time of the tick (s) */
     int64_t start_ns;           /* CLOCK_MONOTONIC when the exchange began */
     int64_t done_ns;            /* ... and when the SYNC had gone out (0 if it did not) */
-    int64_t entry_ns;           /* srt_can_wait_cycle: CLOCK_MONOTONIC at its entry, before
-                                 * the sleep (0 from srt_can_cycle) */
 } srt_can_result;
 
 /* Zero *io and take the socket and node-ID (1..127). */
@@ -213,9 +211,3 @@ int srt_canio_permille(const srt_canio *io, double tau_axis, int32_t *permille);
  * the frames after it not sent; errno in res->sys_errno). */
 int srt_can_cycle(srt_canio *io, srt_axis *ax, srt_tick_out *tick, double t, int32_t run,
                   int32_t engaged, uint32_t cw_idle, srt_can_result *res);
-/* srt_rtloop_wait(L, prev_start_ns, timing) (see rtloop_cdef.h), then srt_can_cycle() at
- * t = timing->index * period_s, at once. A failed sleep returns its code with sys_where 5
- * and sends nothing. */
-int srt_can_wait_cycle(srt_rtloop *L, int64_t prev_start_ns, srt_tick_timing *timing,
-                       srt_canio *io, srt_axis *ax, srt_tick_out *tick, double period_s,
-                       int32_t run, int32_t engaged, uint32_t cw_idle, srt_can_result *res);

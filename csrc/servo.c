@@ -613,6 +613,7 @@ static void *servo_main(void *arg)
     srt_rtloop_finish(&S->loop, 0);
     __atomic_store_n(&S->running, 0, __ATOMIC_RELEASE);
     publish(S, &tm, (double)tm.index * S->period_s, S->status.sync_out_ns, 0);
+    __atomic_store_n(&S->ended, 1, __ATOMIC_RELEASE);
     return NULL;
 }
 

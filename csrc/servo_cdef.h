@@ -230,7 +230,8 @@ typedef struct srt_servo {
     uint32_t overrun_streak;
     int32_t rt_warn;
     int32_t stop_flag;      /* atomic: ask the thread to end */
-    int32_t running;        /* atomic */
+    int32_t running;        /* atomic: in its loop */
+    int32_t ended;          /* atomic: the thread has returned */
     int32_t started;
     int32_t thread_errno;
     int64_t *buf_sync;      /* optional per-tick SYNC-out samples (ns after the deadline) */

@@ -1,4 +1,4 @@
-"""The two ends of a stand-in bus for the C fast path tests: the C side's socket ``c`` and the
+"""The two ends of a stand-in bus for the C exchange tests: the C side's socket ``c`` and the
 test's ``peer`` (test_canio.py: a SOCK_SEQPACKET socketpair of can_frame records;
 test_canio_udp.py: two unicast loopback UDP sockets of python-can datagrams)."""
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The C fast path of the cyclic CAN exchange (csrc/canio.c via servo_rt.daemon.exchange)
+"""One axis' cyclic CAN exchange in C (csrc/canio.c via servo_rt.daemon.exchange)
 without a CAN socket: an AF_UNIX SOCK_SEQPACKET socketpair carries ``struct can_frame`` records
 (16 bytes: can_id u32, len u8, 3 pad, data[8]), which is all the C cycle sees of a CAN_RAW
 socket (recv/send/ppoll on an fd). Frames are checked against hand-computed bytes; the unit

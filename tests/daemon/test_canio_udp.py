@@ -1,5 +1,5 @@
-"""The C fast path (csrc/canio.c) on python-can's udp_multicast wire format, and the wait and
-the exchange in one call (srt_can_wait_cycle).
+"""The C exchange (csrc/canio.c) on python-can's udp_multicast wire format, and the wait and
+the exchange in one call (srt_can_cycle).
 
 The udp transport is exercised on UNICAST loopback UDP (127.0.0.1, two sockets of this test):
 the C side reads and writes the same datagrams it would on python-can's multicast socket, but
@@ -8,7 +8,6 @@ python-can itself (``pack_message``/``unpack_message`` of its udp_multicast inte
 our codec."""
 from __future__ import annotations
 
-import math
 import select
 import socket
 import struct
@@ -22,10 +21,9 @@ from can.interfaces.udp_multicast.utils import pack_message, unpack_message
 from servo_rt.bus.sockets import UdpGroup
 from servo_rt.canopen.master import default_plan
 from servo_rt.cia402.units import Scaling
-from servo_rt.core import Axis, lib
+from servo_rt.core import Axis
 from servo_rt.core.control import PidParams
 from servo_rt.daemon.exchange import LoopLimits, PdoExchange
-from servo_rt.daemon.rt import RtLoop
 
 from .peer import PeerEnds
 
@@ -136,53 +134,3 @@ def test_a_udp_group_needs_its_address(udp: UdpPair) -> None:
 
 
 # --------------------------------------------------------------------------- wait + exchange
-def test_wait_cycle_sleeps_to_the_deadline_then_exchanges_at_its_control_time() -> None:
-    """One call: the deadline's timing as srt_rtloop_wait gives it, the tick at
-    t = index * period, the frames after the wake-up (socketpair stand-in, raw records)."""
-    c, peer = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
-    try:
-        ex = exchange(c.fileno(), None)
-        loop = RtLoop(PERIOD, "skip")
-        loop.start()
-        ax = axis()
-        seen = []
-        for _ in range(5):
-            peer.send(struct.pack("<IB3x8s", 0x180 + NODE, 6,
-                                  struct.pack("<Hi", SW_OE, 1000).ljust(8, b"\0")))
-            r = ex.wait_cycle(loop.cdata, 0, loop.timing, ax, True, bool(seen), 0x0006)
-            tm = loop.timing
-            seen.append((tm.index, r.t))
-            assert r.t == tm.index * PERIOD                     # the same float as Python's
-            assert r.start_ns >= tm.wake_ns >= tm.deadline_ns  # the exchange after the wake
-            assert r.done_ns >= r.start_ns and r.sent == 2 and r.ticked
-        idx = [k for k, _ in seen]
-        assert idx == sorted(idx) and len(set(idx)) == 5
-        assert loop.ticks == 5
-        frames = []
-        peer.setblocking(False)
-        try:
-            while True:
-                frames.append(struct.unpack("<IB3x8s", peer.recv(64))[0])
-        except BlockingIOError:
-            pass
-        assert frames == [0x200 + NODE, 0x080] * 5
-        assert math.isfinite(ax.out.tau)
-    finally:
-        c.close()
-        peer.close()
-
-
-def test_wait_cycle_refuses_a_loop_that_is_not_started() -> None:
-    from servo_rt.errors import CoreError
-
-    c, peer = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
-    try:
-        ex = exchange(c.fileno(), None)
-        loop = RtLoop(PERIOD, "skip")
-        with pytest.raises(CoreError):
-            ex.wait_cycle(loop.cdata, 0, loop.timing, None, False, False, 0x0006)
-        assert ex.res.sys_where == 5 and ex.res.sent == 0
-        assert lib.SRT_CAN_TR_UDPMC == 1
-    finally:
-        c.close()
-        peer.close()

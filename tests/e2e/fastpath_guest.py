@@ -1,8 +1,8 @@
 """Guest side of tests/e2e/test_fastpath_vm.py: runs INSIDE the virtme-ng VM over vcan0.
 
 The daemon scenario of test_daemon_vm.py (daemon_helpers.vm_guest: plant + ``servo-rt run`` on
-vcan0 at a 10 ms period, ``ctl enable``, ``ctl move``, hold, SIGTERM) with the C fast path of
-the cyclic exchange REQUIRED (``SERVO_RT_CAN_FAST=1``: the daemon refuses to start without it).
+vcan0 at a 10 ms period, ``ctl enable``, ``ctl move``, hold, SIGTERM) with the servo thread on
+the SocketCAN socket REQUIRED (``SERVO_RT_CAN_FAST=1``: the daemon refuses to start without it).
 Writes OUT/result.json, OUT/run/ (daemon.out, drive.csv, ...) and OUT/sched.txt (thread
 scheduling and softnet drops every 2 s, for a failed run). Not a test module.
 """

@@ -1,11 +1,11 @@
-"""The daemon with the C fast path of the cyclic exchange (csrc/canio.c) over real SocketCAN
+"""The daemon's C servo thread on the bus's own socket (csrc/servo.c) over real SocketCAN
 vcan0 in one virtme-ng VM boot (hil/vm.py). Functional only: the VM runs code ~30x slower, so
 nothing here is a timing claim.
 
 Inside the VM (tests/e2e/fastpath_guest.py): the scenario of test_daemon_vm.py (plant + daemon
 on vcan0 at a 10 ms period, ``servo-rt ctl enable``, ``servo-rt ctl move 40:2``, a hold,
-SIGTERM) with ``SERVO_RT_CAN_FAST=1``, which makes the daemon refuse to start unless the fast
-path is on. Checked: the daemon says the fast path is on, the move completed (ENABLED, no
+SIGTERM) with ``SERVO_RT_CAN_FAST=1``, which makes the daemon refuse to start unless the servo
+thread can use the SocketCAN socket itself. Checked: the daemon says so, the move completed (ENABLED, no
 fault), the drive settled on the target, the daemon exited 0 with the drive disabled, and the
 candump log: one SYNC per drive step with its counter consecutive (1..240, wrapping) across the
 hand-overs Python -> C (start of the loop) -> Python (switch-off in close()), RPDO1 before every

@@ -198,8 +198,7 @@ def run_servo(period_s: float, n: int, rt: RtSettings, *, busy: int = 0, axes: i
     try:
         with BusyThreads(busy, hog=busy > 0):
             servo.start()
-            while int(servo.cdata.loop.ticks) < n and (servo.running or
-                                                       int(servo.cdata.loop.ticks) == 0):
+            while int(servo.cdata.loop.ticks) < n and not servo.ended:
                 time.sleep(0.01)
             servo.stop()
     finally:

@@ -206,7 +206,7 @@ class CyclicExchange:
         self._sync_i = index % len(self._syncs)
 
     def cycle_sent_elsewhere(self) -> None:
-        """Count a cycle whose RPDO and SYNC other code sent on this bus (the C fast path)."""
+        """Count a cycle whose RPDO and SYNC other code sent on this bus (the C servo thread)."""
         self._k += 1
 
     def sync(self) -> None:

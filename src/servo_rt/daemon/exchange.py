@@ -17,7 +17,6 @@ from __future__ import annotations
 import logging
 import math
 import os
-import time
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -57,8 +56,7 @@ GUARD_NAMES = {
     lib.SRT_CAN_GUARD_FOLLOWING: "following-error", lib.SRT_CAN_GUARD_SATURATED:
     "torque-saturated", lib.SRT_CAN_GUARD_NAN: "torque-not-finite",
 }
-_WHERE = {1: "receive", 2: "wait for a TPDO", 3: "transmit RPDO1", 4: "transmit SYNC",
-          5: "sleep until the deadline"}
+_WHERE = {1: "receive", 2: "wait for a TPDO", 3: "transmit RPDO1", 4: "transmit SYNC"}
 CST_RPDO1 = ((o.CONTROLWORD, 0), (o.TARGET_TORQUE, 0))
 
 
@@ -85,10 +83,10 @@ class PdoExchange:
         if side not in ("motor", "link"):
             raise InputError(f"side: {side!r} must be 'motor' or 'link'")
         if not plan.rpdos or plan.rpdos[0].objects != CST_RPDO1:
-            raise InputError("the C fast path sends the CST RPDO1 (controlword + target "
+            raise InputError("the servo thread sends the CST RPDO1 (controlword + target "
                              f"torque); the plan maps {plan.rpdos[0].objects if plan.rpdos else ()}")
         if len(plan.tpdos) > lib.SRT_CAN_MAX_TPDO:
-            raise InputError(f"the plan has {len(plan.tpdos)} TPDOs; the C fast path takes "
+            raise InputError(f"the plan has {len(plan.tpdos)} TPDOs; the C exchange takes "
                              f"{lib.SRT_CAN_MAX_TPDO}")
         self.io = ffi.new("srt_canio *")
         self.res = ffi.new("srt_can_result *")
@@ -99,13 +97,12 @@ class PdoExchange:
             check("srt_canio_set_udp", lib.srt_canio_set_udp(
                 self.io, udp.family, ffi.new("uint8_t[]", addr), len(addr), udp.port))
         self.period_s = limits.period_s
-        self.called_ns = 0     # CLOCK_MONOTONIC just before the last srt_can_wait_cycle call
         for i, spec in enumerate(plan.tpdos):
             types, fields = [], []
             for obj in spec.objects:
                 dtype, name = MAPPABLE[obj]
                 if dtype not in TYPE_CODE:
-                    raise InputError(f"TPDO{i + 1}: {dtype.name} is not mappable on the fast path")
+                    raise InputError(f"TPDO{i + 1}: {dtype.name} is not mappable in the C exchange")
                 types.append(TYPE_CODE[dtype])
                 fields.append(FIELD_CODE.get(name, lib.SRT_CAN_F_NONE))
             check("srt_canio_add_tpdo", lib.srt_canio_add_tpdo(
@@ -142,26 +139,6 @@ class PdoExchange:
             self._raise(rc, "srt_can_cycle")
         return res
 
-    def wait_cycle(self, loop: Any, prev_start_ns: int, timing: Any, axis: Axis | None,
-                   run: bool, engaged: bool, cw_idle: int) -> Any:
-        """Sleep until the next deadline of ``loop`` (a C ``srt_rtloop``, see RtLoop), then
-        :meth:`cycle` at its control time, in ONE C call; ``timing`` receives the deadline's
-        timing as ``srt_rtloop_wait`` gives it."""
-        res = self.res
-        self.called_ns = time.monotonic_ns()   # res.entry_ns - this: the GIL hand-over
-        cdata, out, run_i, engaged_i = self._axis_args(axis, run, engaged)
-        rc = lib.srt_can_wait_cycle(loop, prev_start_ns, timing, self.io, cdata, out,
-                                    self.period_s, run_i, engaged_i, cw_idle, res)
-        if rc < 0:
-            self._raise(rc, "srt_can_wait_cycle")
-        return res
-
-    @property
-    def handover_ns(self) -> int:
-        """ns from the last :meth:`wait_cycle` call in Python to its C function's entry:
-        cffi's release of the GIL (which waits for a thread that asked for it to take it)."""
-        return int(self.res.entry_ns) - self.called_ns
-
     @staticmethod
     def _axis_args(axis: Axis | None, run: bool, engaged: bool) -> tuple[Any, Any, int, int]:
         """(axis, tick output, run, engaged) as the C cycle takes them (no axis: not run)."""
@@ -174,7 +151,7 @@ class PdoExchange:
         if rc == lib.SRT_E_SYS:
             e = int(res.sys_errno)
             raise can.CanOperationError(
-                f"C fast path: failed to {_WHERE.get(res.sys_where, '?')}: "
+                f"CAN exchange: failed to {_WHERE.get(res.sys_where, '?')}: "
                 f"{os.strerror(e)}", e)
         check(what, rc)
 

@@ -335,9 +335,13 @@ class Daemon:
                                                  daemon=True)
         self._mainline_thread.start()
         servo.start()
-        end = time.monotonic() + 5.0
-        while not servo.running and time.monotonic() < end:
+        # it locks the memory first (mlockall: 0.1-0.4 s here, seconds in an emulated VM)
+        end = time.monotonic() + 60.0
+        while not servo.running and not servo.ended and time.monotonic() < end:
             time.sleep(0.001)
+        if not servo.running:
+            raise RuntimeError(f"the servo thread did not start (errno "
+                               f"{int(servo.cdata.thread_errno)})")
         # the drive's heartbeats reach the master again from the servo thread's first cycle
         # on (its start locks the memory: 0.1-0.4 s here); until one heartbeat timeout has
         # passed after that, the consumer's last sighting is from the boot
@@ -362,7 +366,7 @@ class Daemon:
         while not self._shutdown.wait(0.1):
             if wd is not None:
                 wd.check()
-            if self.servo is not None and not self.servo.running:
+            if self.servo is not None and self.servo.ended:
                 log.error("the servo thread ended (errno %d)", int(self.servo.cdata.thread_errno))
                 break
 

@@ -183,7 +183,13 @@ class ServoThread:
 
     @property
     def running(self) -> bool:
+        """In its loop (False before it got there, e.g. while mlockall populates memory)."""
         return bool(self._c.running)
+
+    @property
+    def ended(self) -> bool:
+        """The thread has returned (stopped, or ended early: ``cdata.thread_errno``)."""
+        return bool(self._c.ended)
 
     def stop(self) -> None:
         """End the thread (its last cycle sends zero torque and shutdown); waits for it."""
