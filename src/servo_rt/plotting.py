@@ -86,9 +86,10 @@ LATENCY_KEYS = (("wake_latency_us", "wake latency"), ("start_latency_us", "start
 
 
 def is_recording(path: str | Path) -> bool:
-    """A daemon recording (.npz, or a .csv whose header has the recorder's fields)."""
+    """A daemon recording (.npz, the journal of one, ``.part``, or a .csv whose header has the
+    recorder's fields)."""
     path = Path(path)
-    if path.suffix == ".npz":
+    if path.suffix in (".npz", ".part"):
         return True
     try:
         with open(path, encoding="utf-8") as fh:

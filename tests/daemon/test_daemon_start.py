@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 import can
+import numpy as np
 import pytest
 
 from servo_rt.daemon.config import example_config_path, load_config
@@ -27,7 +28,8 @@ from ..virtual_drive import VirtualDrive
 PLANT_TOML = example_config_path().with_name("plant-sim.toml")
 
 
-def _daemon(tmp_path: Path, period_s: float = 0.002) -> tuple[Daemon, can.BusABC, VirtualDrive]:
+def _daemon(tmp_path: Path, period_s: float = 0.002,
+            record: str | None = None) -> tuple[Daemon, can.BusABC, VirtualDrive]:
     drive_cfg = DriveConfig.load(PLANT_TOML)
     drive = VirtualDrive(drive_cfg, plant=make_plant(drive_cfg))
     cfg = load_config(str(example_config_path()))
@@ -40,7 +42,7 @@ def _daemon(tmp_path: Path, period_s: float = 0.002) -> tuple[Daemon, can.BusABC
     cfg = replace(cfg, axes=tuple(replace(ax, heartbeat_timeout_s=5.0, sync_timeout_s=5.0)
                                   for ax in cfg.axes))
     bus = drive.client_bus()
-    return Daemon(cfg, bus), bus, drive
+    return Daemon(cfg, bus, record=record), bus, drive
 
 
 @pytest.fixture
@@ -80,13 +82,25 @@ def test_threads_of_before_loop_start_before_the_loop_thread(rig: Daemon) -> Non
 def test_a_move_ends_at_its_target(tmp_path: Path) -> None:
     """At the example's 0.5 ms: the PID is tuned for it (at 2 ms the loop is unstable)."""
 
-    rig, bus, drive = _daemon(tmp_path, period_s=0.0005)
+    from servo_rt.daemon.recorder import load
+
+    rec = tmp_path / "run.npz"
+    rig, bus, drive = _daemon(tmp_path, period_s=0.0005, record=str(rec))
     try:
         _move_and_check(rig)
     finally:
         rig.shutdown(timeout=2.0)
         bus.shutdown()
         drive.close()
+    # every cycle of the servo thread is in the recording, in order; the gaps in the deadline
+    # index are the deadlines the loop skipped (overrun = "skip" here)
+    assert rig.servo is not None
+    cycles = int(rig.servo.status().cycles)
+    missed = int(rig.servo.cdata.loop.missed)
+    k = load(rec)["k"]
+    assert len(k) == cycles and np.all(np.diff(k) >= 1)
+    assert int(k[-1] - k[0]) + 1 == cycles + missed
+    assert rig.counters["samples_lost"] == 0
 
 
 def _move_and_check(rig: Daemon) -> None:

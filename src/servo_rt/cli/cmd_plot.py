@@ -24,8 +24,15 @@ def run(args: argparse.Namespace) -> int:
     labels = args.label or []
     if labels and len(labels) != len(args.csv):
         raise InputError(f"--label: given {len(labels)} times for {len(args.csv)} files")
-    for p in args.csv:
-        input_file("", p)
+    from servo_rt.daemon.recorder import journal_path
+
+    for i, p in enumerate(args.csv):
+        if not Path(p).exists() and journal_path(p).exists():
+            # a run that did not end cleanly (SIGKILL, power loss): its journal
+            print(f"servo-rt plot: {p} was not written; reading its journal "
+                  f"{journal_path(p)} (at most the last second is missing)", file=sys.stderr)
+            args.csv[i] = str(journal_path(p))
+        input_file("", args.csv[i])
     out = Path(args.out) if args.out else Path(args.csv[0]).with_suffix(".png")
     output_file("--out" if args.out else "output (the first file with .png)", out,
                 PLOT_SUFFIXES)

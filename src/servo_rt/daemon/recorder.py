@@ -1,14 +1,24 @@
-"""Telemetry recording: every tick (or every n-th) into preallocated blocks, saved on exit.
+"""Telemetry recording that survives a crash: every tick (or every n-th), in chunks.
 
 The daemon's mainline thread copies the servo thread's telemetry samples (one per axis and
-cycle, servo_rt.daemon.servo) into numpy blocks; a new block (``np.empty``, no zeroing) is
-taken every ``BLOCK`` rows. ``save()`` writes ``.npz`` (numpy arrays, one per field) or
-``.csv`` (header = field names). Units: s, rad (axis side), N*m, m/s^2.
+cycle, servo_rt.daemon.servo) into a numpy block; about once a second (``CHUNK_S``) the rows
+are appended to a **journal** beside the recording, ``<path>.part``: one JSON header line
+(format, the record's dtype, units, state names), then fixed-size binary records, flushed
+and fsync'ed per chunk. A SIGKILL or a power loss loses at most the last chunk, and a
+partly written last record is ignored when the journal is read. ``save()`` (the clean
+shutdown) writes the recording itself, ``.npz`` (numpy arrays, one per field) or ``.csv``
+(header = field names), from the journal, and removes the journal. :func:`load` reads
+either, and the journal of a run that did not end cleanly. Memory stays bounded: only the
+rows of the current chunk are held. Units: s, rad (axis side), N*m, m/s^2.
 """
 from __future__ import annotations
 
 from pathlib import Path
 from typing import Any
+
+import json
+import os
+import time
 
 import numpy as np
 
@@ -16,6 +26,9 @@ from servo_rt.core.ffi import lib
 from servo_rt.daemon.state import State
 
 BLOCK = 20_000
+CHUNK_S = 1.0              # s between journal writes
+JOURNAL = ".part"          # suffix of the journal beside the recording
+MAGIC = "servo-rt-recording-journal/1"
 STATE_CODES = {s: i for i, s in enumerate(State)}
 FAULT_MODE = lib.SRT_AX_FAULT     # srt_servo_sample.mode of a latched fault
 
@@ -45,6 +58,31 @@ class Recorder:
         self.decimation = max(1, int(decimation))
         self.blocks: list[np.ndarray] = [np.empty(BLOCK, DTYPE)]
         self.n = 0  # rows in the last block
+        self.rows = 0           # rows written to the journal
+        self.journal = journal_path(path)
+        self._fh = open(self.journal, "wb")  # noqa: SIM115 - closed by save()
+        header = {"format": MAGIC, "dtype": DTYPE.descr, "units": UNITS,
+                  "states": [st.value for st in State]}
+        self._fh.write((json.dumps(header) + "\n").encode())
+        self._sync()
+        self._next = time.monotonic() + CHUNK_S
+
+    def _sync(self) -> None:
+        self._fh.flush()
+        os.fsync(self._fh.fileno())
+
+    def flush(self) -> None:
+        """Append the rows held to the journal (flushed and fsync'ed)."""
+        for b in self.blocks[:-1]:
+            self._fh.write(b.tobytes())
+            self.rows += len(b)
+        last = self.blocks[-1][: self.n]
+        self._fh.write(last.tobytes())
+        self.rows += len(last)
+        self.blocks = [np.empty(BLOCK, DTYPE)]
+        self.n = 0
+        self._sync()
+        self._next = time.monotonic() + CHUNK_S
 
     def push_samples(self, s: np.ndarray, t: np.ndarray, state: State) -> None:
         """Rows from the servo thread's samples (``ServoThread.samples()``, one axis) with
@@ -74,14 +112,14 @@ class Recorder:
             b["latency_us"] = part["latency_ns"] * 1e-3
             self.n += m
             s, t = s[m:], t[m:]
-
-    def data(self) -> np.ndarray:
-        parts = self.blocks[:-1] + [self.blocks[-1][: self.n]]
-        return np.concatenate(parts) if parts else np.empty(0, DTYPE)
+        if time.monotonic() >= self._next:
+            self.flush()
 
     def save(self) -> Path:
-        data = self.data()
-        self.path.parent.mkdir(parents=True, exist_ok=True)
+        """The recording itself from the journal (then removed)."""
+        self.flush()
+        self._fh.close()
+        data = read_journal(self.journal)
         if self.path.suffix == ".npz":
             arrays: dict[str, Any] = {name: data[name] for name in NAMES}
             np.savez(self.path, **arrays, units=np.array([f"{k}={v}" for k, v in UNITS.items()]),
@@ -90,12 +128,41 @@ class Recorder:
             header = ",".join(NAMES)
             cols = np.column_stack([data[n].astype(float) for n in NAMES])
             np.savetxt(self.path, cols, delimiter=",", header=header, comments="", fmt="%.10g")
+        self.journal.unlink()
         return self.path
 
 
+def journal_path(path: str | Path) -> Path:
+    p = Path(path)
+    return p.with_name(p.name + JOURNAL)
+
+
+def read_journal(path: str | Path) -> np.ndarray:
+    """The records of a journal; a partly written last record (a crash) is left out."""
+    from servo_rt.errors import InputError
+
+    raw = Path(path).read_bytes()
+    nl = raw.find(b"\n")
+    try:
+        header = json.loads(raw[:nl]) if nl > 0 else {}
+    except ValueError:
+        header = {}
+    if header.get("format") != MAGIC:
+        raise InputError(f"{path}: not a servo-rt recording journal")
+    dt = np.dtype([tuple(f) for f in header["dtype"]])
+    body = raw[nl + 1:]
+    n = len(body) // dt.itemsize
+    return np.frombuffer(body[: n * dt.itemsize], dtype=dt).copy()
+
+
 def load(path: str | Path) -> dict[str, np.ndarray]:
-    """A recording as a dict of arrays (either format)."""
+    """A recording as a dict of arrays (either format), or, where the run did not end
+    cleanly, its journal (``<path>.part``, or the journal's own path)."""
     path = Path(path)
+    if path.name.endswith(JOURNAL) or (not path.exists() and journal_path(path).exists()):
+        j = path if path.name.endswith(JOURNAL) else journal_path(path)
+        data = read_journal(j)
+        return {n: data[n] for n in data.dtype.names or ()}
     if path.suffix == ".npz":
         with np.load(path) as z:
             return {k: z[k] for k in z.files if k not in ("units", "states")}
