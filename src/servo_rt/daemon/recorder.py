@@ -13,12 +13,11 @@ rows of the current chunk are held. Units: s, rad (axis side), N*m, m/s^2.
 """
 from __future__ import annotations
 
-from pathlib import Path
-from typing import Any
-
 import json
 import os
 import time
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 
