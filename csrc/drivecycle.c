@@ -12,7 +12,7 @@
 
 #include <linux/can.h>
 
-#include "servo_rt.h"
+#include "canlink.h"
 
 #define NS_PER_S 1000000000LL
 #define UDP_RX_BUF 512
@@ -22,12 +22,12 @@
 #define COB_SDO_TX 0x580u
 #define COB_HEARTBEAT 0x700u
 
-#define CW_FAULT_RESET 0x80u
-#define CW_ENABLE_VOLTAGE 0x02u
-#define CW_QUICK_STOP 0x04u
-#define SW_REMOTE 0x0200u
-#define SW_INTERNAL_LIMIT 0x0800u
-#define SW_FOLLOWS_COMMAND 0x1000u
+#define CW_FAULT_RESET SRT_CW_FAULT_RESET        /* csrc/cia402_cdef.h: the one set */
+#define CW_ENABLE_VOLTAGE SRT_CW_ENABLE_VOLTAGE
+#define CW_QUICK_STOP SRT_CW_QUICK_STOP
+#define SW_REMOTE SRT_SW_REMOTE
+#define SW_INTERNAL_LIMIT SRT_SW_INTERNAL_LIMIT
+#define SW_FOLLOWS_COMMAND SRT_SW_FOLLOWS_COMMAND
 
 #define EMCY_COMMUNICATION 0x8100u
 #define EMCY_PDO_LENGTH 0x8210u
@@ -169,27 +169,9 @@ int srt_dc_init(srt_drivecycle *dc, int32_t fd, int32_t node_id)
 int srt_dc_set_udp(srt_drivecycle *dc, int32_t family, const uint8_t *addr, uint32_t addr_len,
                    uint32_t port)
 {
-    if (!dc || !addr || port == 0 || port > 65535) return SRT_E_ARG;
-    memset(dc->dest, 0, sizeof dc->dest);
-    if (family == 4 && addr_len == 4) {
-        struct sockaddr_in a;
-        memset(&a, 0, sizeof a);
-        a.sin_family = AF_INET;
-        a.sin_port = htons((uint16_t)port);
-        memcpy(&a.sin_addr, addr, 4);
-        memcpy(dc->dest, &a, sizeof a);
-        dc->dest_len = (uint32_t)sizeof a;
-    } else if (family == 6 && addr_len == 16) {
-        struct sockaddr_in6 a;
-        memset(&a, 0, sizeof a);
-        a.sin6_family = AF_INET6;
-        a.sin6_port = htons((uint16_t)port);
-        memcpy(&a.sin6_addr, addr, 16);
-        memcpy(dc->dest, &a, sizeof a);
-        dc->dest_len = (uint32_t)sizeof a;
-    } else {
-        return SRT_E_ARG;
-    }
+    if (!dc) return SRT_E_ARG;
+    const int rc = srt_link_make_dest(family, addr, addr_len, port, dc->dest, &dc->dest_len);
+    if (rc != SRT_OK) return rc;
     dc->transport = SRT_DC_TR_UDPMC;
     return SRT_OK;
 }
@@ -280,85 +262,30 @@ int srt_dc_set_rigid(srt_drivecycle *dc, double J, double b, double gear_ratio, 
 }
 
 /* ------------------------------------------------------------------ transport */
-typedef struct rx_frame {
-    uint32_t id;
-    int eff, rtr, err;
-    uint32_t len;
-    uint8_t data[8];
-} rx_frame;
+/* The frame I/O is the daemon's (canlink.h): SRT_DC_TR_* are SRT_CAN_TR_*. */
+_Static_assert(SRT_DC_TR_RAW == SRT_CAN_TR_RAW && SRT_DC_TR_UDPMC == SRT_CAN_TR_UDPMC,
+               "one set of transport codes");
+typedef srt_rx_frame rx_frame;
+
+static srt_link link_of(const srt_drivecycle *dc)
+{
+    return (srt_link){dc->fd, dc->transport, dc->dest_len, dc->dest};
+}
 
 /* 1 a frame, 0 nothing pending, 2 not a classic frame, -1 error (errno). */
 static int rx_one(const srt_drivecycle *dc, rx_frame *f)
 {
     memset(f->data, 0, sizeof f->data);
-    if (dc->transport == SRT_DC_TR_UDPMC) {
-        uint8_t buf[UDP_RX_BUF];
-        ssize_t n;
-        do n = recv(dc->fd, buf, sizeof buf, MSG_DONTWAIT | MSG_TRUNC);
-        while (n < 0 && errno == EINTR);
-        if (n < 0) return (errno == EAGAIN || errno == EWOULDBLOCK) ? 0 : -1;
-        if (n == 0 || n > (ssize_t)sizeof buf) return 2;
-        srt_udpmc_frame m;
-        if (srt_udpmc_decode(buf, (uint32_t)n, &m) != SRT_OK || m.fd || m.len > 8) return 2;
-        f->id = m.can_id;
-        f->eff = m.extended != 0;
-        f->rtr = m.remote != 0;
-        f->err = m.error != 0;
-        f->len = m.len;
-        memcpy(f->data, m.data, m.len);
-        return 1;
-    }
-    union {
-        struct can_frame cf;
-        struct canfd_frame fd;
-    } buf;
-    ssize_t n;
-    do n = recv(dc->fd, &buf, sizeof buf, MSG_DONTWAIT);
-    while (n < 0 && errno == EINTR);
-    if (n < 0) return (errno == EAGAIN || errno == EWOULDBLOCK) ? 0 : -1;
-    if (n == 0) return 0;
-    if (n != (ssize_t)CAN_MTU || buf.cf.len > 8) return 2;
-    const canid_t id = buf.cf.can_id;
-    f->eff = (id & CAN_EFF_FLAG) != 0;
-    f->rtr = (id & CAN_RTR_FLAG) != 0;
-    f->err = (id & CAN_ERR_FLAG) != 0;
-    f->id = f->eff ? (id & CAN_EFF_MASK) : (id & CAN_SFF_MASK);
-    f->len = buf.cf.len;
-    memcpy(f->data, buf.cf.data, 8);
-    return 1;
+    const srt_link l = link_of(dc);
+    return srt_link_rx(&l, f);
 }
 
 int srt_dc_send(srt_drivecycle *dc, uint32_t cob, const uint8_t *data, uint32_t len)
 {
     if (!dc || cob > 0x7FF || len > 8 || (len && !data)) return SRT_E_ARG;
-    uint8_t ubuf[SRT_UDPMC_MAX_DATAGRAM];
-    struct can_frame cf;
-    const void *buf;
-    size_t n;
-    const int udp = dc->transport == SRT_DC_TR_UDPMC;
-    if (udp) {
-        if (!dc->dest_len) return SRT_E_STATE;
-        const int r = srt_udpmc_encode(cob, 0, data, len, 0.0, ubuf, (uint32_t)sizeof ubuf);
-        if (r <= 0) return SRT_E_ARG;
-        buf = ubuf;
-        n = (size_t)r;
-    } else {
-        memset(&cf, 0, sizeof cf);
-        cf.can_id = cob;
-        cf.len = (uint8_t)len;
-        if (len) memcpy(cf.data, data, len);
-        buf = &cf;
-        n = sizeof cf;
-    }
-    const struct sockaddr *to = udp ? (const struct sockaddr *)dc->dest : NULL;
-    const socklen_t to_len = udp ? (socklen_t)dc->dest_len : 0;
-    for (;;) {
-        const ssize_t w = sendto(dc->fd, buf, n, MSG_DONTWAIT | MSG_NOSIGNAL, to, to_len);
-        if (w == (ssize_t)n) return SRT_OK;
-        if (w < 0 && errno == EINTR) continue;
-        if (w >= 0) errno = EMSGSIZE;
-        return SRT_E_SYS;
-    }
+    if (dc->transport == SRT_DC_TR_UDPMC && !dc->dest_len) return SRT_E_STATE;
+    const srt_link l = link_of(dc);
+    return srt_link_send(&l, cob, len, data) == 0 ? SRT_OK : SRT_E_SYS;
 }
 
 /* ------------------------------------------------------------------ CiA 402 */
