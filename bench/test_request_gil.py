@@ -1,5 +1,7 @@
 """How long one C call of the control thread holds the GIL while it serves a large request
-(the loop's Python bookkeeping waits for the GIL; the period is 500 us). Side by side in one
+(the daemon's other Python threads wait for the GIL meanwhile: the mainline thread that turns
+an EMCY into a FAULT command, the status readers; the C servo thread does not take it). Side
+by side in one
 run: the daemon's path check of a 1000-waypoint move (blocks of CHECK_BLOCK samples) against
 the same check as one numpy evaluation over the whole path, and json.loads of a full request
 (1000 waypoints, under the 64 KiB default line limit) against one of 10000 waypoints (what
@@ -59,19 +61,19 @@ def _wall(fn: Any) -> float:
 def test_no_long_gil_hold_in_a_large_request(report) -> None:  # type: ignore[no-untyped-def]
     cfg = load_config(str(example_config_path()))
     channel = f"bench-{uuid.uuid4().hex}"
-    cfg = replace(cfg, bus=replace(cfg.bus, interface="virtual", channel=channel),
+    cfg = replace(cfg, buses=(replace(cfg.bus, interface="virtual", channel=channel),),
                   telemetry=replace(cfg.telemetry, file=""))
     bus = can.Bus(interface="virtual", channel=channel)
     try:
         d = Daemon(cfg, bus)
         n = MAX_WAYPOINTS
         wps = [Waypoint(2.0 * (1 - math.cos(math.pi * i / n)), T=0.003) for i in range(1, n + 1)]
-        table = d._plan(None, (0.0, 0.0, 0.0, 0.0), 0.0, wps, MoveOptions())
+        table = d.motion._plan(None, (0.0, 0.0, 0.0, 0.0), 0.0, wps, MoveOptions())
 
         def whole_path() -> None:       # the check as one evaluation (before 2026-12-15)
             table.evaluate(np.linspace(table.t_start, table.t_end, 40 * len(table) + 1), 3)
 
-        blocked = _longest_c_call(lambda: d._check_path(table, wps))
+        blocked = _longest_c_call(lambda: d.motion._check_path(table, wps))
         whole = _longest_c_call(whole_path)
         line = request_line("move", 1, waypoints=[{"q": 123.456789012345, "T": 0.0123456789}
                                                   for _ in range(n)])
@@ -88,5 +90,6 @@ def test_no_long_gil_hold_in_a_large_request(report) -> None:  # type: ignore[no
         (f"json.loads of a {len(big) // 1024} KiB line (baseline: the former limit)",
          big_loads * 1e6, "us"),
         ("loop period", 500.0, "us"),
-    ], notes="the loop's Python bookkeeping waits for the GIL while one such call runs")
+    ], notes="the mainline thread (EMCY -> FAULT, events) waits for the GIL while one such "
+             "call runs; the servo thread does not")
     assert blocked < whole and small_loads < big_loads

@@ -35,9 +35,12 @@ def make_files(d: Path) -> None:
     (d / "nul.csv").write_bytes(b"q,v,a,j,T\n0,0,0,0,1\x00\x00\n")
     (d / "bad.toml").write_text("[loop\nperiod_s = 1\n")
     (d / "kpp.toml").write_text(AXIS.replace("\nkp = ", "\nkpp = "))
-    (d / "two_axes.toml").write_text(
-        AXIS + AXIS[AXIS.index("[[axes]]"):].replace('name = "joint1"', 'name = "joint2"')
-        .replace("node_id = 1", "node_id = 2"))
+    second = AXIS[AXIS.index("[[axes]]"):].replace('name = "joint1"', 'name = "joint2"') \
+        .replace("node_id = 1", "node_id = 2")
+    # two axes fit one bus at 1 kHz (the daemon still drives one axis), not at 2 kHz
+    (d / "two_axes.toml").write_text((AXIS + second).replace("period_s = 0.0005 ",
+                                                            "period_s = 0.001  "))
+    (d / "bus_full.toml").write_text(AXIS + second)
     (d / "record_cfg.toml").write_text(AXIS.replace('file = ""', 'file = "/nonexistent/r.npz"'))
     (d / "plant_typo.toml").write_text(PLANT + "J_link = 0.1\n")
     (d / "drive_typo.toml").write_text("[drive]\nencoder_count = 4096\n")
@@ -117,6 +120,9 @@ CASES: list[tuple[str, str]] = [
     ("run --config {d}/bin.toml", "bin.toml"),
     ("run --config {d}/missing.toml", "missing.toml"),
     ("run --config {d}/two_axes.toml", "one axis per process"),
+    ("run --config {d}/bus_full.toml", ("2 buses at 1000000 bit/s would fit: bus 1: joint1; "
+                                        "bus 2: joint2; or keep this assignment with a period "
+                                        "of at least 850 us")),
     ("run --config {d}/record_cfg.toml", "telemetry.file"),
     ("run --socket /tmp/" + "s" * 120, "--socket"),
     ("run --log-level loud", "--log-level"),

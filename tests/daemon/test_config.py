@@ -123,6 +123,9 @@ def test_cross_checks(doc):
     d["axes"][0]["mode"] = "csp"
     assert "axes[0].pid: not used in mode csp" in err(d)
     del d["axes"][0]["pid"]
+    # CSP's two RPDOs do not fit a 0.5 ms cycle at 1 Mbit/s beside three TPDOs
+    assert "needs 552 bit per cycle, 52 more than a 500 us cycle" in err(d)
+    d.setdefault("loop", {})["period_s"] = 0.001
     assert parse_config(d, "axis.toml").axes[0].pid is None
     d = copy.deepcopy(doc)
     d["axes"][0]["feedforward"]["a4"] = 1e-4

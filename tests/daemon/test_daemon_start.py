@@ -33,7 +33,7 @@ def _daemon(tmp_path: Path, period_s: float = 0.002,
     drive_cfg = DriveConfig.load(PLANT_TOML)
     drive = VirtualDrive(drive_cfg, plant=make_plant(drive_cfg))
     cfg = load_config(str(example_config_path()))
-    cfg = replace(cfg, bus=replace(cfg.bus, interface="virtual", channel=drive.channel),
+    cfg = replace(cfg, buses=(replace(cfg.bus, interface="virtual", channel=drive.channel),),
                   loop=replace(cfg.loop, rt_priority=0, mlockall=False, period_s=period_s,
                                exchange="python", overrun="skip", overrun_fault_after=0,
                                feedback_timeout_ticks=1000),

@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from servo_rt.errors import InputError
-from servo_rt.inputs import check_memory, read_text, unknown_key
+from servo_rt.inputs import check_memory, did_you_mean, read_text, unknown_key
 
 OVERRUN_POLICIES = ("skip", "catch-up")
 EXCHANGES = ("auto", "c", "python")
@@ -42,6 +42,7 @@ class BusSection:
     bitrate: int | None
     options: Mapping[str, Any]
     allow_network: bool
+    name: str = "bus0"                  # what [[axes]] bus = "..." refers to
 
     def bus_config(self):
         from servo_rt.bus.config import BusConfig
@@ -136,6 +137,8 @@ class AxisSection:
     heartbeat_timeout_s: float = 0.1    # s without the drive's heartbeat before FAULT
     sync_timeout_s: float = 0.0         # s without SYNC before the DRIVE faults (0x2010);
                                         # 0: 20 periods, at least 2 ms
+    bus: str = ""                       # name of its bus ([bus] or one of [[buses]]); "": first
+    fault_group: int = 0                # a fault on one axis stops every axis of its group
 
     def counts_to_rad(self, counts: float) -> float:
         """Encoder counts -> axis-side angle (rad)."""
@@ -183,11 +186,23 @@ class TelemetrySection:
 @dataclass(frozen=True)
 class DaemonConfig:
     source: str
-    bus: BusSection
+    buses: tuple[BusSection, ...]
     loop: LoopSection
     axes: tuple[AxisSection, ...]
     control: ControlSection
     telemetry: TelemetrySection
+
+    @property
+    def bus(self) -> BusSection:
+        """The first (for one bus: the only) bus."""
+        return self.buses[0]
+
+    def bus_of(self, ax: AxisSection) -> BusSection:
+        """The bus an axis is on."""
+        for b in self.buses:
+            if b.name == (ax.bus or self.buses[0].name):
+                return b
+        raise KeyError(ax.bus)
 
     def axis(self, name: str) -> AxisSection:
         for ax in self.axes:
@@ -201,7 +216,7 @@ def _keys(cls: type, *, drop: tuple[str, ...] = ()) -> tuple[str, ...]:
     return tuple(f.name for f in fields(cls) if f.name not in drop)
 
 
-KEYS_TOP = _keys(DaemonConfig, drop=("source",))
+KEYS_TOP = _keys(DaemonConfig, drop=("source",)) + ("bus",)
 KEYS_BUS = _keys(BusSection)
 KEYS_LOOP = _keys(LoopSection)
 KEYS_AXIS = _keys(AxisSection)
@@ -321,7 +336,12 @@ def _tname(v: Any) -> str:
             dict: "table"}.get(type(v), type(v).__name__)
 
 
-def _bus(t: _Table) -> BusSection:
+def _bus(t: _Table, name: str = "bus0") -> BusSection:
+    if t.has("name"):
+        name = t.string("name")
+        if not name or not name.replace("-", "").replace("_", "").isalnum():
+            t.fail("name", f"must be a non-empty name of letters, digits, '-' and '_'; "
+                           f"got {name!r}")
     interface = t.raw("interface", False)
     channel = t.raw("channel", False)
     bitrate = t.raw("bitrate", False)
@@ -338,14 +358,15 @@ def _bus(t: _Table) -> BusSection:
     if allow is not None:
         t.boolean("allow_network")
     t.finish()
-    section = BusSection(interface, channel, bitrate, dict(options or {}), bool(allow))
+    section = BusSection(interface, channel, bitrate, dict(options or {}), bool(allow), name)
     # python-can's own checks (known interface names, ...), with the file name in front
     try:
         from servo_rt.bus.config import BusConfig
     except ImportError:  # the CAN layer is not importable: keep our own checks only
         return section
     try:
-        BusConfig.from_mapping({k: v for k, v in t.data.items()}, where="bus")
+        BusConfig.from_mapping({k: v for k, v in t.data.items() if k != "name"},
+                               where=t.path or "bus")
     except InputError as exc:
         raise InputError(f"{t.src}: {exc}") from None
     return section
@@ -461,6 +482,8 @@ def _axis(t: _Table) -> AxisSection:
     rated = t.number("rated_torque_nm", 0.0, ge=0.0)
     hb = t.number("heartbeat_timeout_s", 0.1, gt=0.0)
     sync_to = t.number("sync_timeout_s", 0.0, ge=0.0, le=60.0)
+    bus = t.string("bus", "")
+    group = t.integer("fault_group", 0, ge=0, le=1000)
     enc = _encoder(t.table("encoder", known=KEYS_ENCODER))  # type: ignore[arg-type]
     pid_t = t.table("pid", required=mode == "cst", known=KEYS_PID)
     if mode == "csp" and pid_t is not None:
@@ -469,7 +492,8 @@ def _axis(t: _Table) -> AxisSection:
     ff = _feedforward(t.table("feedforward", required=False, known=KEYS_FEEDFORWARD))
     lim = _limits(t.table("limits", known=KEYS_LIMITS))  # type: ignore[arg-type]
     t.finish()
-    return AxisSection(name, node_id, mode, side, gear, enc, pid, ff, lim, rated, hb, sync_to)
+    return AxisSection(name, node_id, mode, side, gear, enc, pid, ff, lim, rated, hb, sync_to,
+                       bus, group)
 
 
 def _control(t: _Table | None) -> ControlSection:
@@ -510,7 +534,7 @@ def _telemetry(t: _Table | None) -> TelemetrySection:
 def parse_config(data: Mapping[str, Any], source: str = "config") -> DaemonConfig:
     """Check a decoded TOML document; ``source`` (the file name) starts every error message."""
     top = _Table(data, "", source, KEYS_TOP)
-    bus = _bus(top.table("bus", known=KEYS_BUS))  # type: ignore[arg-type]
+    buses = _buses(top)
     loop = _loop(top.table("loop", required=False, known=KEYS_LOOP))
     raw_axes = top.raw("axes", True)
     if not isinstance(raw_axes, list) or not raw_axes:
@@ -518,16 +542,22 @@ def parse_config(data: Mapping[str, Any], source: str = "config") -> DaemonConfi
     axes = tuple(_axis(_Table(a, f"axes[{i}]", source, KEYS_AXIS))
                  for i, a in enumerate(raw_axes))
     seen_names: dict[str, int] = {}
-    seen_ids: dict[int, int] = {}
+    seen_ids: dict[tuple[str, int], int] = {}
+    bus_names = [b.name for b in buses]
     for i, ax in enumerate(axes):
         if ax.name in seen_names:
             raise InputError(f"{source}: axes[{i}].name: {ax.name!r} is already axes"
                              f"[{seen_names[ax.name]}]'s name")
-        if ax.node_id in seen_ids:
+        if ax.bus and ax.bus not in bus_names:
+            raise InputError(f"{source}: axes[{i}].bus: no bus named {ax.bus!r}"
+                             f"{did_you_mean(ax.bus, bus_names)} (buses: "
+                             f"{', '.join(bus_names)})")
+        on = ax.bus or bus_names[0]
+        if (on, ax.node_id) in seen_ids:
             raise InputError(f"{source}: axes[{i}].node_id: {ax.node_id} is already axes"
-                             f"[{seen_ids[ax.node_id]}]'s node-ID")
+                             f"[{seen_ids[(on, ax.node_id)]}]'s node-ID on bus {on!r}")
         seen_names[ax.name] = i
-        seen_ids[ax.node_id] = i
+        seen_ids[(on, ax.node_id)] = i
     control = _control(top.table("control", required=False, known=KEYS_CONTROL))
     telemetry = _telemetry(top.table("telemetry", required=False,
                                           known=KEYS_TELEMETRY))
@@ -535,7 +565,34 @@ def parse_config(data: Mapping[str, Any], source: str = "config") -> DaemonConfi
     check_memory(f"{source}: telemetry.ring_s", telemetry.ring_s / loop.period_s,
                  RING_SAMPLE_BYTES, "ring samples",
                  hint=f"a shorter ring_s than {telemetry.ring_s:g} s")
-    return DaemonConfig(source, bus, loop, axes, control, telemetry)
+    cfg = DaemonConfig(source, buses, loop, axes, control, telemetry)
+    from servo_rt.bus.plan import check_buses
+
+    check_buses(cfg)
+    return cfg
+
+
+def _buses(top: _Table) -> tuple[BusSection, ...]:
+    """[bus] (one bus) or [[buses]] (several, each with a name), not both."""
+    one, many = top.has("bus"), top.has("buses")
+    if one and many:
+        top.fail("buses", "give [bus] (one bus) or [[buses]] (several), not both")
+    if not many:
+        return (_bus(top.table("bus", known=KEYS_BUS)),)  # type: ignore[arg-type]
+    raw = top.raw("buses", True)
+    if not isinstance(raw, list) or not raw:
+        top.fail("buses", "expected one or more [[buses]] tables")
+    out = []
+    for i, b in enumerate(raw):
+        t = _Table(b, f"buses[{i}]", top.src, KEYS_BUS)
+        if not t.has("name"):
+            t.fail("name", "missing (required with [[buses]]: what the axes' bus = refers to)")
+        out.append(_bus(t))
+    names = [b.name for b in out]
+    for i, n in enumerate(names):
+        if n in names[:i]:
+            top.fail(f"buses[{i}].name", f"{n!r} is already buses[{names.index(n)}]'s name")
+    return tuple(out)
 
 
 def load_config(path: str | Path) -> DaemonConfig:

@@ -314,7 +314,8 @@ class Daemon:
                           sync_index=self.exchange.sync_index, udp=udp)
         lim = self.ax_cfg.limits
         self.motion.index = servo.add_axis(
-            self.exchange.io, self.axis.cdata, b, group=0, stop_acc=lim.acceleration_rad_s2,
+            self.exchange.io, self.axis.cdata, b, group=self.ax_cfg.fault_group,
+            stop_acc=lim.acceleration_rad_s2,
             stop_jerk=lim.jerk_rad_s3, q_min=lim.position_min_rad, q_max=lim.position_max_rad)
         self.motion.servo = servo
         if before_loop is not None:
