@@ -207,13 +207,14 @@ static int nothing_pending(void)
     return errno == EAGAIN || errno == EWOULDBLOCK;
 }
 
-int srt_link_rx(const srt_link *l, srt_rx_frame *f)
+/* One received record or datagram of n bytes (truncated: it did not fit) as a frame:
+ * 1 a frame, 2 not a classic frame. */
+static int decode_rx(const srt_link *l, const uint8_t *buf, ssize_t n, int truncated,
+                     srt_rx_frame *f)
 {
+    memset(f->data, 0, sizeof f->data);
     if (l->transport == SRT_CAN_TR_UDPMC) {
-        uint8_t buf[UDP_RX_BUF];
-        const ssize_t n = recv_now(l->fd, buf, sizeof buf, MSG_TRUNC);
-        if (n < 0) return nothing_pending() ? 0 : -1;
-        if (n == 0 || n > (ssize_t)sizeof buf) return 2;   /* empty or truncated datagram */
+        if (n <= 0 || truncated) return 2;   /* empty or truncated datagram */
         srt_udpmc_frame m;
         if (srt_udpmc_decode(buf, (uint32_t)n, &m) != SRT_OK || m.fd || m.len > 8) return 2;
         f->id = m.can_id;
@@ -221,26 +222,58 @@ int srt_link_rx(const srt_link *l, srt_rx_frame *f)
         f->rtr = m.remote != 0;
         f->err = m.error != 0;
         f->len = m.len;
-        memset(f->data, 0, sizeof f->data);
         memcpy(f->data, m.data, m.len);
         return 1;
     }
-    union {
-        struct can_frame cf;
-        struct canfd_frame fd;
-    } buf;
-    const ssize_t n = recv_now(l->fd, &buf, sizeof buf, 0);
-    if (n < 0) return nothing_pending() ? 0 : -1;
-    if (n == 0) return 0;   /* end of file on a stream/seqpacket stand-in: nothing more */
-    if (n != (ssize_t)CAN_MTU || buf.cf.len > 8) return 2;   /* FD frames, odd records */
-    const canid_t id = buf.cf.can_id;
+    struct can_frame cf;
+    if (n != (ssize_t)CAN_MTU || truncated) return 2;   /* FD frames, odd records */
+    memcpy(&cf, buf, sizeof cf);
+    if (cf.len > 8) return 2;
+    const canid_t id = cf.can_id;
     f->eff = (id & CAN_EFF_FLAG) != 0;
     f->rtr = (id & CAN_RTR_FLAG) != 0;
     f->err = (id & CAN_ERR_FLAG) != 0;
     f->id = f->eff ? (id & CAN_EFF_MASK) : (id & CAN_SFF_MASK);
-    f->len = buf.cf.len;
-    memcpy(f->data, buf.cf.data, 8);
+    f->len = cf.len;
+    memcpy(f->data, cf.data, 8);
     return 1;
+}
+
+int srt_link_rx(const srt_link *l, srt_rx_frame *f)
+{
+    uint8_t buf[UDP_RX_BUF];
+    const ssize_t n = recv_now(l->fd, buf, sizeof buf, MSG_TRUNC);
+    if (n < 0) return nothing_pending() ? 0 : -1;
+    if (n == 0 && l->transport != SRT_CAN_TR_UDPMC) return 0;   /* end of a stand-in */
+    return decode_rx(l, buf, n, n > (ssize_t)sizeof buf, f);
+}
+
+int srt_link_rx_batch(const srt_link *l, srt_rx_frame *f, int32_t *kind, uint32_t cap)
+{
+    enum { MAX = SRT_LINK_BATCH };
+    uint8_t buf[MAX][UDP_RX_BUF];
+    struct iovec iov[MAX];
+    struct mmsghdr mm[MAX];
+    if (cap > MAX) cap = MAX;
+    memset(mm, 0, sizeof mm[0] * cap);
+    for (uint32_t k = 0; k < cap; ++k) {
+        iov[k] = (struct iovec){.iov_base = buf[k], .iov_len = sizeof buf[k]};
+        mm[k].msg_hdr.msg_iov = &iov[k];
+        mm[k].msg_hdr.msg_iovlen = 1;
+    }
+    int n;
+    do n = recvmmsg(l->fd, mm, cap, MSG_DONTWAIT, NULL);
+    while (n < 0 && errno == EINTR);
+    if (n < 0) return nothing_pending() ? 0 : -1;
+    for (int k = 0; k < n; ++k) {
+        const ssize_t len = (ssize_t)mm[k].msg_len;
+        if (len == 0 && l->transport != SRT_CAN_TR_UDPMC) {   /* end of a stand-in */
+            n = k;
+            break;
+        }
+        kind[k] = decode_rx(l, buf[k], len, (mm[k].msg_hdr.msg_flags & MSG_TRUNC) != 0, &f[k]);
+    }
+    return n;
 }
 
 /* Send one record or datagram whole without waiting (EINTR retried), to the UDPMC group or
@@ -276,6 +309,53 @@ int srt_link_send(const srt_link *l, uint32_t cob, uint32_t len, const uint8_t *
     cf.len = (uint8_t)len;
     if (len) memcpy(cf.data, data, len);
     return send_whole(l, &cf, sizeof cf);
+}
+
+int srt_link_send_batch(const srt_link *l, const uint32_t *cob, const uint32_t *len,
+                        const uint8_t (*data)[8], uint32_t n)
+{
+    enum { MAX = SRT_LINK_BATCH };
+    if (n > MAX) {
+        errno = EINVAL;
+        return -1;
+    }
+    const int udp = l->transport == SRT_CAN_TR_UDPMC;
+    uint8_t dgram[MAX][SRT_UDPMC_MAX_DATAGRAM];
+    struct can_frame cf[MAX];
+    struct iovec iov[MAX];
+    struct mmsghdr mm[MAX];
+    memset(mm, 0, sizeof mm[0] * n);
+    for (uint32_t k = 0; k < n; ++k) {
+        if (udp) {
+            const int w = srt_udpmc_encode(cob[k], 0, data[k], len[k], 0.0, dgram[k],
+                                           (uint32_t)sizeof dgram[k]);
+            if (w <= 0) {
+                errno = EINVAL;
+                return -1;
+            }
+            iov[k] = (struct iovec){.iov_base = dgram[k], .iov_len = (size_t)w};
+            mm[k].msg_hdr.msg_name = (void *)l->dest;
+            mm[k].msg_hdr.msg_namelen = (socklen_t)l->dest_len;
+        } else {
+            memset(&cf[k], 0, sizeof cf[k]);
+            cf[k].can_id = cob[k];
+            cf[k].len = (uint8_t)len[k];
+            if (len[k]) memcpy(cf[k].data, data[k], len[k]);
+            iov[k] = (struct iovec){.iov_base = &cf[k], .iov_len = sizeof cf[k]};
+        }
+        mm[k].msg_hdr.msg_iov = &iov[k];
+        mm[k].msg_hdr.msg_iovlen = 1;
+    }
+    uint32_t done = 0;
+    while (done < n) {
+        const int w = sendmmsg(l->fd, mm + done, n - done, MSG_DONTWAIT | MSG_NOSIGNAL);
+        if (w < 0) {
+            if (errno == EINTR) continue;
+            return (int)done > 0 ? (int)done : -1;
+        }
+        done += (uint32_t)w;
+    }
+    return (int)done;
 }
 
 int srt_canio_tpdo_index(const srt_canio *io, uint32_t cob)

@@ -31,6 +31,16 @@ int srt_link_rx(const srt_link *l, srt_rx_frame *f);
 /* Send one frame without waiting: 0, or -1 with errno set. */
 int srt_link_send(const srt_link *l, uint32_t cob, uint32_t len, const uint8_t *data);
 
+#define SRT_LINK_BATCH 16   /* frames per batch call */
+/* Every pending frame up to cap (<= SRT_LINK_BATCH) in ONE system call (recvmmsg): the
+ * count (0: none pending), kind[k] as srt_link_rx's result per frame; -1 with errno on an
+ * error. */
+int srt_link_rx_batch(const srt_link *l, srt_rx_frame *f, int32_t *kind, uint32_t cap);
+/* n (<= SRT_LINK_BATCH) frames, in order, in one system call where the socket takes them
+ * all (sendmmsg): the count sent, or -1 with errno if none. */
+int srt_link_send_batch(const srt_link *l, const uint32_t *cob, const uint32_t *len,
+                        const uint8_t (*data)[8], uint32_t n);
+
 /* Index of the TPDO of io with this COB-ID, or -1. */
 int srt_canio_tpdo_index(const srt_canio *io, uint32_t cob);
 /* 1 while the TPDO1 answering the last SYNC sent is owed (a TPDO1 has been seen before). */

@@ -289,42 +289,49 @@ static void push_frame(srt_servo *S, int32_t bus, const srt_rx_frame *f, int64_t
     st_rel(&S->frm_tail, tail + 1);
 }
 
-/* Drain bus b: 0, or -1 with errno on a receive error. */
+/* One received frame of bus b: a TPDO to its axis, our own looped back, or the frame ring. */
+static void take_frame(srt_servo *S, int32_t b, const srt_rx_frame *f, int64_t stamp,
+                       uint32_t *got)
+{
+    srt_servo_bus *B = &S->bus[b];
+    ++B->frames_in;
+    if (f->eff || f->rtr || f->err) return;   /* not CANopen's */
+    for (int32_t i = 0; i < S->n_axes; ++i) {
+        srt_servo_axis *A = &S->axis[i];
+        if (A->bus != b) continue;
+        const int k = srt_canio_tpdo_index(A->io, f->id);
+        if (k >= 0) {
+            srt_canio_take(A->io, (uint32_t)k, f, stamp, &got[i]);
+            return;
+        }
+        if (B->transport == SRT_CAN_TR_UDPMC && f->id == A->io->rpdo_cob) {
+            ++B->own;
+            return;
+        }
+    }
+    if (B->transport == SRT_CAN_TR_UDPMC && f->id == SYNC_COB) {
+        ++B->own;
+        return;
+    }
+    push_frame(S, b, f, stamp);
+}
+
+/* Drain bus b, a batch per system call: 0, or -1 with errno on a receive error. */
 static int drain_bus(srt_servo *S, int32_t b, uint32_t *got)
 {
     srt_servo_bus *B = &S->bus[b];
     const srt_link l = {B->fd, B->transport, B->dest_len, B->dest};
+    srt_rx_frame f[SRT_LINK_BATCH];
+    int32_t kind[SRT_LINK_BATCH];
     for (;;) {
-        srt_rx_frame f;
-        const int r = srt_link_rx(&l, &f);
-        if (r < 0) return -1;
-        if (r == 0) return 0;
-        if (r == 2) {
-            ++B->dropped;
-            continue;
-        }
-        ++B->frames_in;
+        const int n = srt_link_rx_batch(&l, f, kind, SRT_LINK_BATCH);
+        if (n < 0) return -1;
         const int64_t stamp = srt_rt_now_ns();
-        if (f.eff || f.rtr || f.err) continue;   /* not CANopen's */
-        int taken = 0;
-        for (int32_t i = 0; i < S->n_axes && !taken; ++i) {
-            srt_servo_axis *A = &S->axis[i];
-            if (A->bus != b) continue;
-            const int k = srt_canio_tpdo_index(A->io, f.id);
-            if (k >= 0) {
-                srt_canio_take(A->io, (uint32_t)k, &f, stamp, &got[i]);
-                taken = 1;
-            } else if (B->transport == SRT_CAN_TR_UDPMC && f.id == A->io->rpdo_cob) {
-                ++B->own;
-                taken = 1;
-            }
+        for (int k = 0; k < n; ++k) {
+            if (kind[k] == 2) ++B->dropped;
+            else take_frame(S, b, &f[k], stamp, got);
         }
-        if (taken) continue;
-        if (B->transport == SRT_CAN_TR_UDPMC && f.id == SYNC_COB) {
-            ++B->own;
-            continue;
-        }
-        push_frame(S, b, &f, stamp);
+        if (n < SRT_LINK_BATCH) return 0;
     }
 }
 
@@ -400,32 +407,42 @@ static void step_axis(srt_servo *S, int32_t i, double t, uint32_t got)
     }
 }
 
+/* The RPDOs of bus b's axes, then its SYNC, in one system call. */
 static void send_bus(srt_servo *S, int32_t b, int final)
 {
     srt_servo_bus *B = &S->bus[b];
     const srt_link l = {B->fd, B->transport, B->dest_len, B->dest};
-    for (int32_t i = 0; i < S->n_axes; ++i) {
+    uint32_t cob[SRT_LINK_BATCH], len[SRT_LINK_BATCH];
+    uint8_t data[SRT_LINK_BATCH][8];
+    uint32_t n = 0;
+    for (int32_t i = 0; i < S->n_axes && n + 1 < SRT_LINK_BATCH; ++i) {
         srt_servo_axis *A = &S->axis[i];
         if (A->bus != b) continue;
         const uint16_t cw = final ? SRT_CWV_SHUTDOWN : (uint16_t)A->res.controlword;
         const int16_t tq = final ? 0 : (int16_t)A->res.torque_permille;
         const uint8_t d[4] = {(uint8_t)(cw & 0xFF), (uint8_t)(cw >> 8),
                               (uint8_t)((uint16_t)tq & 0xFF), (uint8_t)((uint16_t)tq >> 8)};
-        if (srt_link_send(&l, A->io->rpdo_cob, 4, d) < 0) {
-            ++B->send_errors;
-            B->last_errno = errno;
-        } else {
-            ++B->frames_out;
-        }
+        cob[n] = A->io->rpdo_cob;
+        len[n] = 4;
+        memset(data[n], 0, 8);
+        memcpy(data[n], d, 4);
+        ++n;
         A->cw_prev = cw;
     }
     uint8_t counter = 0;
     if (B->sync_overflow >= 2) counter = (uint8_t)(B->sync_index + 1);
-    if (srt_link_send(&l, SYNC_COB, counter ? 1 : 0, &counter) < 0) {
-        ++B->send_errors;
+    cob[n] = SYNC_COB;
+    len[n] = counter ? 1 : 0;
+    memset(data[n], 0, 8);
+    data[n][0] = counter;
+    ++n;
+    const int sent = srt_link_send_batch(&l, cob, len, (const uint8_t(*)[8])data, n);
+    if (sent < (int)n) {
+        B->send_errors += n - (uint32_t)(sent > 0 ? sent : 0);
         B->last_errno = errno;
-    } else {
-        ++B->frames_out;
+    }
+    if (sent > 0) B->frames_out += (uint64_t)sent;
+    if (sent == (int)n) {
         for (int32_t i = 0; i < S->n_axes; ++i)   /* each axis on the bus owes its TPDO1 */
             if (S->axis[i].bus == b) ++S->axis[i].io->syncs;
     }

@@ -59,7 +59,7 @@ class DriveLink:
         self.cfg = cfg
         self.axis = axis
         period = cfg.loop.period_s
-        bitrate = cfg.bus.bitrate or 1_000_000
+        bitrate = cfg.bus_of(axis).bitrate or 1_000_000
         self.master = Master(bus, axis.node_id, heartbeat_timeout=axis.heartbeat_timeout_s)
         self.setup = AxisSetup(mode=o.Mode.CST, period=period, bitrate=bitrate,
                                heartbeat_ms=max(1, int(axis.heartbeat_timeout_s * 1000 / 3)),
