@@ -593,7 +593,9 @@ static void catch_up(srt_drivecycle *dc, int32_t counter)
     if (missing) update_actuals(dc);
 }
 
-static void on_sync(srt_drivecycle *dc, int64_t now, int32_t counter)
+/* The first half of a SYNC: catch up, the RPDOs, the watchdog count, the statusword, the
+ * synchronous TPDOs out at once. on_sync_step is owed after it. */
+static void on_sync_tx(srt_drivecycle *dc, int64_t now, int32_t counter)
 {
     ++dc->stats.syncs;
     dc->stats.last_sync_ns = now;
@@ -634,6 +636,13 @@ static void on_sync(srt_drivecycle *dc, int64_t now, int32_t counter)
         }
     }
     dc->stats.last_tpdo_ns = srt_rt_now_ns();
+}
+
+/* The second half of a SYNC: the torque for [k dt, (k+1) dt), the telemetry record, one plant
+ * step, k + 1, the actual values. Split from on_sync_tx so that a group answers a SYNC with
+ * every node's TPDOs before any node steps its plant. */
+static void on_sync_step(srt_drivecycle *dc)
+{
     const double dt = (double)dc->period_us * 1e-6;
     dc->torque = torque_command(dc);
     log_step(dc, dt);
@@ -676,7 +685,8 @@ static int own_frame(const srt_drivecycle *dc, uint32_t cob)
     return 0;
 }
 
-static void handle(srt_drivecycle *dc, const rx_frame *f, int64_t now)
+/* One frame for this node; 1: it was a SYNC and on_sync_step(dc) is owed, else 0. */
+static int handle(srt_drivecycle *dc, const rx_frame *f, int64_t now)
 {
     const uint32_t cob = f->id;
     if (dc->echo_cob) {
@@ -684,37 +694,37 @@ static void handle(srt_drivecycle *dc, const rx_frame *f, int64_t now)
             ++dc->stats.syncs;
             if (srt_dc_send(dc, dc->echo_cob, NULL, 0) == SRT_OK) ++dc->stats.tpdo_sent;
         }
-        return;
+        return 0;
     }
     if (cob == COB_NMT) {
         on_nmt(dc, f);
         push_rx(dc, cob, f->len, f->data, now);
-        return;
+        return 0;
     }
     if (dc->nmt == SRT_DC_NMT_BOOTUP) {
         push_rx(dc, cob, f->len, f->data, now);   /* Python decides (it ignores them too) */
-        return;
+        return 0;
     }
     if (cob == dc->sync_cob) {
-        if (dc->nmt == SRT_DC_NMT_STOPPED) return;
+        if (dc->nmt == SRT_DC_NMT_STOPPED) return 0;
         int32_t counter = -1;
         if (f->len == 1 && f->data[0] >= 1 && f->data[0] <= 240) counter = f->data[0];
         else if (f->len != 0) {
             ++dc->stats.frames_dropped;
-            return;
+            return 0;
         }
-        on_sync(dc, now, counter);
-        return;
+        on_sync_tx(dc, now, counter);
+        return 1;
     }
     for (uint32_t i = 0; i < dc->n_rpdo; ++i) {
         srt_dc_pdo *p = &dc->rpdo[i];
         if (!p->valid || p->cob_id != cob) continue;
-        if (dc->nmt != SRT_DC_NMT_OPERATIONAL) return;
+        if (dc->nmt != SRT_DC_NMT_OPERATIONAL) return 0;
         if (f->len < p->size) {
             ++dc->stats.rpdo_length_errors;
             push_event(dc, SRT_DC_E_PDO_LENGTH, 0, EMCY_PDO_LENGTH,
                        (uint32_t)dc->obj_i[SRT_DC_O_ERROR_REGISTER] | ERR_REG_COMMUNICATION, 0);
-            return;
+            return 0;
         }
         ++dc->stats.rpdo_received;
         if (p->trans_type >= 254) {
@@ -723,13 +733,14 @@ static void handle(srt_drivecycle *dc, const rx_frame *f, int64_t now)
             memcpy(p->data, f->data, 8);
             p->pending = 1;
         }
-        return;
+        return 0;
     }
     if (dc->transport == SRT_DC_TR_UDPMC && own_frame(dc, cob)) {
         ++dc->stats.own;
-        return;
+        return 0;
     }
     push_rx(dc, cob, f->len, f->data, now);
+    return 0;
 }
 
 /* ------------------------------------------------------------------ commands */
@@ -858,6 +869,7 @@ static void watchdog(srt_drivecycle *dc, int64_t now)
 int srt_dc_service(srt_drivecycle *dc, int64_t timeout_ns)
 {
     if (!dc || timeout_ns < 0) return SRT_E_ARG;
+    if (dc->in_group) return SRT_E_STATE;   /* its group reads the fd */
     ++dc->stats.wakeups;
     apply_commands(dc);
     int rc = SRT_OK;
@@ -887,7 +899,7 @@ int srt_dc_service(srt_drivecycle *dc, int64_t timeout_ns)
                 continue;
             }
             apply_commands(dc);   /* an SDO reply Python sent before this frame came is in */
-            handle(dc, &f, srt_rt_now_ns());
+            if (handle(dc, &f, srt_rt_now_ns())) on_sync_step(dc);
         }
     }
     /* the queue is empty: only now can a missing SYNC be a lost one */
@@ -920,12 +932,12 @@ static void *service_thread(void *arg)
     return NULL;
 }
 
-int srt_dc_start(srt_drivecycle *dc, int32_t priority)
+/* A service thread running fn(arg) (SCHED_FIFO at priority 1..99 if > 0: refused ->
+ * *rt_errno set and the thread runs SCHED_OTHER); its pthread_t into *thread. */
+static int start_thread(void *(*fn)(void *), void *arg, int32_t priority, int32_t *rt_errno,
+                        uint64_t *thread)
 {
-    if (!dc || priority < 0 || priority > 99) return SRT_E_ARG;
-    if (dc->running) return SRT_E_STATE;
-    __atomic_store_n(&dc->stop, 0, __ATOMIC_RELEASE);
-    dc->rt_errno = 0;
+    *rt_errno = 0;
     pthread_attr_t attr;
     if (pthread_attr_init(&attr) != 0) return SRT_E_SYS;
     int err = EPERM;
@@ -935,20 +947,42 @@ int srt_dc_start(srt_drivecycle *dc, int32_t priority)
         pthread_attr_setinheritsched(&attr, PTHREAD_EXPLICIT_SCHED);
         pthread_attr_setschedpolicy(&attr, SCHED_FIFO);
         pthread_attr_setschedparam(&attr, &sp);
-        err = pthread_create(&th, &attr, service_thread, dc);
-        if (err != 0) dc->rt_errno = err;    /* refused: run without, say so */
+        err = pthread_create(&th, &attr, fn, arg);
+        if (err != 0) *rt_errno = err;       /* refused: run without, say so */
     }
     if (priority == 0 || err != 0) {
         pthread_attr_destroy(&attr);
         pthread_attr_init(&attr);
-        err = pthread_create(&th, &attr, service_thread, dc);
+        err = pthread_create(&th, &attr, fn, arg);
     }
     pthread_attr_destroy(&attr);
     if (err != 0) {
         errno = err;
         return SRT_E_SYS;
     }
-    memcpy(dc->thread, &th, sizeof th);
+    memcpy(thread, &th, sizeof th);
+    return SRT_OK;
+}
+
+static int join_thread(const uint64_t *thread)
+{
+    pthread_t th;
+    memcpy(&th, thread, sizeof th);
+    const int err = pthread_join(th, NULL);
+    if (err != 0) {
+        errno = err;
+        return SRT_E_SYS;
+    }
+    return SRT_OK;
+}
+
+int srt_dc_start(srt_drivecycle *dc, int32_t priority)
+{
+    if (!dc || priority < 0 || priority > 99) return SRT_E_ARG;
+    if (dc->running || dc->in_group) return SRT_E_STATE;
+    __atomic_store_n(&dc->stop, 0, __ATOMIC_RELEASE);
+    const int rc = start_thread(service_thread, dc, priority, &dc->rt_errno, dc->thread);
+    if (rc != SRT_OK) return rc;
     dc->running = 1;
     return SRT_OK;
 }
@@ -958,15 +992,139 @@ int srt_dc_stop(srt_drivecycle *dc)
     if (!dc) return SRT_E_ARG;
     if (!dc->running) return SRT_OK;
     __atomic_store_n(&dc->stop, 1, __ATOMIC_RELEASE);
-    pthread_t th;
-    memcpy(&th, dc->thread, sizeof th);
-    const int err = pthread_join(th, NULL);
+    const int rc = join_thread(dc->thread);
     dc->running = 0;
-    if (err != 0) {
-        errno = err;
-        return SRT_E_SYS;
-    }
+    return rc;
+}
+
+/* ------------------------------------------------------------------ several nodes, one fd */
+/* The frames a node of a group is given: NMT, its SYNC, its SDO requests, its RPDOs. */
+static int node_wants(const srt_drivecycle *dc, uint32_t cob)
+{
+    if (cob == COB_NMT || cob == dc->sync_cob || cob == 0x600u + (uint32_t)dc->node_id)
+        return 1;
+    for (uint32_t i = 0; i < dc->n_rpdo; ++i)
+        if (dc->rpdo[i].valid && dc->rpdo[i].cob_id == cob) return 1;
+    return 0;
+}
+
+int srt_dcg_init(srt_dc_group *g, int32_t fd)
+{
+    if (!g || fd < 0) return SRT_E_ARG;
+    memset(g, 0, sizeof *g);
+    g->fd = fd;
     return SRT_OK;
+}
+
+int srt_dcg_add(srt_dc_group *g, srt_drivecycle *dc)
+{
+    if (!g || !dc) return SRT_E_ARG;
+    if (g->running || dc->running || dc->in_group) return SRT_E_STATE;
+    if (g->n >= SRT_DC_GROUP_MAX || dc->fd != g->fd) return SRT_E_ARG;
+    for (uint32_t i = 0; i < g->n; ++i)
+        if (g->node[i]->node_id == dc->node_id || g->node[i]->transport != dc->transport)
+            return SRT_E_ARG;
+    dc->in_group = 1;
+    g->node[g->n++] = dc;
+    return SRT_OK;
+}
+
+int srt_dcg_service(srt_dc_group *g, int64_t timeout_ns)
+{
+    if (!g || timeout_ns < 0 || g->n == 0) return SRT_E_ARG;
+    ++g->wakeups;
+    for (uint32_t i = 0; i < g->n; ++i) {
+        ++g->node[i]->stats.wakeups;
+        apply_commands(g->node[i]);
+    }
+    int rc = SRT_OK;
+    if (timeout_ns > 0) {
+        struct pollfd pfd = {.fd = g->fd, .events = POLLIN};
+        const struct timespec ts = {.tv_sec = timeout_ns / NS_PER_S,
+                                    .tv_nsec = timeout_ns % NS_PER_S};
+        const int r = ppoll(&pfd, 1, &ts, NULL);
+        if (r < 0 && errno != EINTR) rc = SRT_E_SYS;
+    }
+    if (rc == SRT_OK) {
+        for (;;) {
+            rx_frame f;
+            const int got = rx_one(g->node[0], &f);    /* the nodes share fd and transport */
+            if (got < 0) {
+                ++g->recv_errors;
+                rc = SRT_E_SYS;
+                break;
+            }
+            if (got == 0) break;
+            if (got == 2 || f.eff || f.rtr || f.err) {
+                ++g->frames_dropped;
+                continue;
+            }
+            const int64_t now = srt_rt_now_ns();
+            uint32_t owed = 0, wanted = 0;
+            for (uint32_t i = 0; i < g->n; ++i) {
+                srt_drivecycle *dc = g->node[i];
+                if (!node_wants(dc, f.id)) continue;
+                wanted = 1;
+                apply_commands(dc);
+                if (handle(dc, &f, now)) owed |= 1u << i;
+            }
+            if (owed) {      /* every node's TPDOs are out: now the plants step */
+                g->last_sync_ns = now;
+                g->last_tpdo_ns = srt_rt_now_ns();
+                ++g->syncs;
+                for (uint32_t i = 0; i < g->n; ++i)
+                    if (owed & (1u << i)) on_sync_step(g->node[i]);
+            } else if (!wanted) {
+                ++g->frames_foreign;   /* others' frames, or ours looped back (UDPMC) */
+            }
+        }
+    }
+    const int64_t now = srt_rt_now_ns();
+    for (uint32_t i = 0; i < g->n; ++i) {
+        watchdog(g->node[i], now);
+        publish(g->node[i]);
+    }
+    return rc;
+}
+
+static void *group_thread(void *arg)
+{
+    srt_dc_group *g = arg;
+    while (!__atomic_load_n(&g->stop, __ATOMIC_ACQUIRE)) {
+        int64_t t = MAX_WAIT_NS;
+        for (uint32_t i = 0; i < g->n; ++i) {
+            const int64_t b = wait_budget(g->node[i]);
+            if (b < t) t = b;
+        }
+        const int rc = srt_dcg_service(g, t);
+        g->thread_rc = rc;
+        if (rc == SRT_E_SYS && errno != EAGAIN) {
+            struct timespec ts = {0, 1000000};   /* a broken fd must not spin */
+            nanosleep(&ts, NULL);
+        }
+    }
+    return NULL;
+}
+
+int srt_dcg_start(srt_dc_group *g, int32_t priority)
+{
+    if (!g || priority < 0 || priority > 99 || g->n == 0) return SRT_E_ARG;
+    if (g->running) return SRT_E_STATE;
+    __atomic_store_n(&g->stop, 0, __ATOMIC_RELEASE);
+    const int rc = start_thread(group_thread, g, priority, &g->rt_errno, g->thread);
+    if (rc != SRT_OK) return rc;
+    g->running = 1;
+    return SRT_OK;
+}
+
+int srt_dcg_stop(srt_dc_group *g)
+{
+    if (!g) return SRT_E_ARG;
+    if (!g->running) return SRT_OK;
+    __atomic_store_n(&g->stop, 1, __ATOMIC_RELEASE);
+    const int rc = join_thread(g->thread);
+    g->running = 0;
+    return rc;
 }
 
 /* ------------------------------------------------------------------ benchmark master */

@@ -259,7 +259,34 @@ typedef struct srt_drivecycle {
     srt_dc_step log[16384];
     /* raw echo mode (benchmark baseline): answer each SYNC with this COB-ID at once */
     uint32_t echo_cob;      /* 0: off */
+    int32_t in_group;       /* served by an srt_dc_group: srt_dc_start / srt_dc_service refused */
 } srt_drivecycle;
+
+/* Several nodes on one fd (a multi-axis drive, servo-rt plant with [[nodes]]): ONE thread reads
+ * the fd and gives each frame to the nodes it is for (NMT and SYNC: all; 0x600 + node-ID and
+ * the RPDO COB-IDs: that node; anything else is counted in frames_foreign and dropped). A SYNC
+ * is answered with every node's TPDOs first, then every node steps its plant (the order
+ * within each node is that of srt_dc_service). The nodes' rings, commands and snapshots are
+ * their own, as with one node; Python sends on the shared fd through any node's srt_dc_send. */
+#define SRT_DC_GROUP_MAX 16
+
+typedef struct srt_dc_group {
+    int32_t fd;
+    uint32_t n;
+    srt_drivecycle *node[16];
+    uint64_t thread[1];     /* pthread_t */
+    int32_t running;
+    int32_t stop;
+    int32_t rt_errno;       /* 0, or the errno of the refused SCHED_FIFO (a warning) */
+    int32_t thread_rc;
+    uint64_t wakeups;
+    uint64_t syncs;         /* SYNCs answered by at least one node */
+    uint64_t frames_foreign;
+    uint64_t frames_dropped;
+    uint64_t recv_errors;
+    int64_t last_sync_ns;   /* CLOCK_MONOTONIC: the last SYNC received ... */
+    int64_t last_tpdo_ns;   /* ... and when every node's TPDOs had gone out */
+} srt_dc_group;
 
 /* Zero *dc (large: allocate it from Python), take the fd and node-ID (1..127), no plant yet.
  * NMT BOOTUP: silent until commands configure it. */
@@ -301,3 +328,13 @@ int srt_dc_master_roundtrip(srt_drivecycle *dc, uint32_t n, int64_t period_ns,
                             const uint32_t *expect, uint32_t n_expect, uint32_t rpdo_cob,
                             const uint16_t *cws, uint32_t n_cws, int64_t timeout_ns,
                             int64_t *rtt_ns);
+
+/* Groups (srt_dc_group above). init: zero *g, the shared fd. add: a node initialised on the
+ * same fd with the same transport and a node-ID not yet in the group, before the start
+ * (SRT_E_ARG / SRT_E_STATE otherwise); at most SRT_DC_GROUP_MAX. service: one iteration of
+ * the group's loop on the calling thread (tests). start / stop: the one service thread. */
+int srt_dcg_init(srt_dc_group *g, int32_t fd);
+int srt_dcg_add(srt_dc_group *g, srt_drivecycle *dc);
+int srt_dcg_service(srt_dc_group *g, int64_t timeout_ns);
+int srt_dcg_start(srt_dc_group *g, int32_t priority);
+int srt_dcg_stop(srt_dc_group *g);
