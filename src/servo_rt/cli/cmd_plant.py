@@ -23,11 +23,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
                    "virtual, ...); default: python-can config, else socketcan")
     p.add_argument("--channel", help="python-can channel (vcan0, 239.74.163.2, ...)")
     p.add_argument("--bitrate", type=int, help="bit/s (hardware interfaces)")
-    p.add_argument("--node-id", type=int, default=1, help="CANopen node-ID 1..127 (default 1)")
-    p.add_argument("--config", help="plant.toml with [drive] and [plant] tables (default: "
-                   "servo_rt/data/plant-sim.toml, the drive of servo-rt run's example "
-                   "axis-sim.toml)")
-    p.add_argument("--log", help="write the drive's true state, one CSV row per SYNC")
+    p.add_argument("--node-id", type=int, help="CANopen node-ID 1..127 of a one-node file "
+                   "(default 1; a [[nodes]] file gives each node its own)")
+    p.add_argument("--config", help="plant.toml with [drive] and [plant] tables, or [[nodes]] "
+                   "tables for several nodes (a robot, e.g. servo_rt/data/robot6-plant.toml; "
+                   "docs/plant.md) (default: servo_rt/data/plant-sim.toml, the drive of "
+                   "servo-rt run's example axis-sim.toml)")
+    p.add_argument("--bus", type=int, metavar="N",
+                   help="serve the [[nodes]] with bus = N (one process per bus; needed when "
+                   "the file's nodes are on several buses)")
+    p.add_argument("--log", help="write the drive's true state, one CSV row per SYNC (several "
+                   "nodes: one file per node, FILE.csv -> FILE.<name>.csv)")
     p.add_argument("--rt-priority", type=int, default=0, metavar="N",
                    help="SCHED_FIFO at priority N (1..99) for the C cycle thread (--cycle c), or the "
                    "whole process (--cycle python) (a real drive "
@@ -42,24 +48,26 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
 
 
 def run(args: argparse.Namespace) -> int:
-    from servo_rt.drive.config import DriveConfig, example_plant_config_path
-    from servo_rt.drive.process import make_plant, serve
+    from servo_rt.drive.config import PlantFile, example_plant_config_path
+    from servo_rt.drive.process import make_node_plants, serve_nodes
 
     # everything is checked before the bus is opened
-    int_range("--node-id", args.node_id, 1, 127)
+    if args.node_id is not None:
+        int_range("--node-id", args.node_id, 1, 127)
+    if args.bus is not None:
+        int_range("--bus", args.bus, 0, 255)
     int_range("--rt-priority", args.rt_priority, 0, 99)
     if args.bitrate is not None:
         int_range("--bitrate", args.bitrate, 1000, 1_000_000)
     if args.log:
         output_file("--log", args.log, (".csv",))
     path = args.config or str(example_plant_config_path())
-    cfg = DriveConfig.load(input_file("--config" if args.config else "", path))
-    plant = make_plant(cfg, path)
+    pf = PlantFile.load(input_file("--config" if args.config else "", path), args.node_id)
+    nodes = make_node_plants(pf, pf.on_bus(args.bus))
     if args.interface is not None and args.interface not in can.VALID_INTERFACES:
         raise InputError(f"--interface: {args.interface!r} is not a python-can interface"
                          f"{did_you_mean(args.interface, can.VALID_INTERFACES)}")
     bus_cfg = BusConfig(args.interface, args.channel, args.bitrate)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING)
     bus = open_bus(bus_cfg)
-    return serve(bus, args.node_id, cfg, args.log, plant, cycle=args.cycle,
-                 rt_priority=args.rt_priority)
+    return serve_nodes(bus, nodes, args.log, cycle=args.cycle, rt_priority=args.rt_priority)

@@ -122,6 +122,7 @@ class DriveCycle:
         self._status = ffi.new("srt_dc_status *")
         self._logbuf = ffi.new("srt_dc_step[]", 1024)
         self.started = False
+        self.group: DriveCycleGroup | None = None
 
     # --- commands
     def command(self, op: int, arg: int = 0, i: int = 0, fv: float = 0.0) -> None:
@@ -161,7 +162,10 @@ class DriveCycle:
         return bool(rc == lib.SRT_OK)
 
     def service(self, timeout_ns: int = 0) -> int:
-        """One service iteration on the calling thread (tests; not while the thread runs)."""
+        """One service iteration on the calling thread (tests; not while the thread runs); a
+        node of a :class:`DriveCycleGroup` serves its whole group."""
+        if self.group is not None:
+            return self.group.service(timeout_ns)
         return int(lib.srt_dc_service(self.dc, timeout_ns))
 
     def start(self, priority: int = 0) -> str:
@@ -227,6 +231,64 @@ class DriveCycle:
     def snapshot(self) -> Any:
         check("srt_dc_snapshot", lib.srt_dc_snapshot(self.dc, self._status))
         return self._status
+
+
+class DriveCycleGroup:
+    """Owner of one ``srt_dc_group``: the nodes of one bus (their :class:`DriveCycle` s, all
+    on the same fd) served by ONE C thread that demultiplexes the frames by COB-ID, as a
+    multi-axis drive does (csrc/drivecycle_cdef.h)."""
+
+    def __init__(self, cycles: list[DriveCycle]) -> None:
+        if not cycles:
+            raise ValueError("a DriveCycleGroup needs at least one node")
+        self.cycles = list(cycles)
+        self.g = ffi.new("srt_dc_group *")
+        check("srt_dcg_init", lib.srt_dcg_init(self.g, cycles[0].fd))
+        for c in self.cycles:
+            check("srt_dcg_add", lib.srt_dcg_add(self.g, c.dc))
+            c.group = self
+        self.started = False
+
+    def service(self, timeout_ns: int = 0) -> int:
+        """One service iteration of the group on the calling thread (tests)."""
+        return int(lib.srt_dcg_service(self.g, timeout_ns))
+
+    def start(self, priority: int = 0) -> str:
+        """Start the one C thread; returns a warning ('' if none)."""
+        check("srt_dcg_start", lib.srt_dcg_start(self.g, priority))
+        self.started = True
+        for c in self.cycles:
+            c.started = True
+        if self.g.rt_errno:
+            return (f"SCHED_FIFO {priority} for the drive cycle thread refused "
+                    f"({os.strerror(self.g.rt_errno)}): running it SCHED_OTHER")
+        return ""
+
+    def stop(self) -> None:
+        if self.started:
+            check("srt_dcg_stop", lib.srt_dcg_stop(self.g))
+            self.started = False
+            for c in self.cycles:
+                c.started = False
+
+    def close(self) -> None:
+        self.stop()
+        for c in self.cycles:
+            c.close()
+
+    def wait(self, timeout: float) -> None:
+        """Block until the C side has handed something over to any node (or timeout s)."""
+        fds = [c.notify_r for c in self.cycles if c.notify_r >= 0]
+        try:
+            ready, _, _ = select.select(fds, [], [], max(0.0, timeout))
+        except (OSError, ValueError):
+            return
+        for fd in ready:
+            try:
+                while os.read(fd, 4096):
+                    pass
+            except BlockingIOError:
+                pass
 
 
 @dataclass
@@ -447,7 +509,20 @@ def run_drive_c(drive: CSimulatedDrive, stop: threading.Event,
                 warn: Callable[[str], None] | None = None) -> None:
     """The Python half of ``servo-rt plant --cycle c``: the C thread serves the cycle, this
     loop the frames it hands over, the heartbeat, the EMCYs and the step log."""
-    cyc = drive.cyc
+    run_drives_c([drive], stop, ready, priority, warn)
+
+
+def run_drives_c(drives: list[CSimulatedDrive], stop: threading.Event,
+                 ready: threading.Event | None = None, priority: int = 0,
+                 warn: Callable[[str], None] | None = None,
+                 group: DriveCycleGroup | None = None) -> None:
+    """:func:`run_drive_c` for the nodes of one bus: one drive on its own C thread, several
+    in ``group`` (one C thread for all, on the same fd); one Python thread for their SDO,
+    NMT, heartbeats, EMCYs and step logs."""
+    if len(drives) > 1 and group is None:
+        raise ValueError("several drives on one bus need their DriveCycleGroup")
+    server: DriveCycle | DriveCycleGroup = group if group is not None else drives[0].cyc
+    cyc = drives[0].cyc          # any node sends on the shared fd
     clock = time.monotonic
 
     def send(frames: list[Frame]) -> None:
@@ -455,8 +530,9 @@ def run_drive_c(drive: CSimulatedDrive, stop: threading.Event,
             if not cyc.send(cob, data):
                 log.warning("send 0x%03X failed: %s", cob, os.strerror(ffi.errno))
 
-    send(drive.boot(clock()))
-    why = cyc.start(priority)
+    for d in drives:
+        send(d.boot(clock()))
+    why = server.start(priority)
     if why and warn is not None:
         warn(why)
     if ready is not None:
@@ -464,14 +540,16 @@ def run_drive_c(drive: CSimulatedDrive, stop: threading.Event,
     try:
         while not stop.is_set():
             now = clock()
-            cyc.wait(min(drive.next_deadline(now) - now, 0.05))
-            for cob, data in cyc.pop_rx():
-                send(drive.handle(cob, data, clock()))
-            send(drive.poll(clock()))
+            server.wait(min(min(d.next_deadline(now) for d in drives) - now, 0.05))
+            for d in drives:
+                for cob, data in d.cyc.pop_rx():
+                    send(d.handle(cob, data, clock()))
+                send(d.poll(clock()))
     finally:
-        cyc.stop()
-        send(drive.poll(clock()))
-        drive.finish()
+        server.stop()
+        for d in drives:
+            send(d.poll(clock()))
+            d.finish()
 
 
 def make_cycle(sock: BusSocket, node_id: int, plant: PlantPort) -> DriveCycle:

@@ -70,35 +70,189 @@ class DriveConfig:
         for key in data:
             if key not in ("drive", "plant"):
                 raise unknown_key(where, key, ("drive", "plant"))
-        drive = data.get("drive", {})
-        if not isinstance(drive, Mapping):
-            raise InputError(f"{where}: [drive] must be a table")
-        kwargs: dict[str, Any] = {}
-        names = {f.name: f for f in fields(cls) if f.name != "plant"}
-        for key, value in drive.items():
-            if key not in names:
-                raise unknown_key(where, f"drive.{key}", names)
-            lo, hi = _LIMITS[key]
-            is_float = isinstance(names[key].default, float)
-            if isinstance(value, bool) or not isinstance(value, (int, float) if is_float else int):
-                raise InputError(f"{where}: drive.{key}: expected a number, got {value!r}")
-            if not lo <= value <= hi:
-                raise InputError(f"{where}: drive.{key}: {value} outside {lo}..{hi}")
-            kwargs[key] = float(value) if is_float else value
-        plant = data.get("plant", {"model": "rigid"})
-        if not isinstance(plant, Mapping):
-            raise InputError(f"{where}: [plant] must be a table")
-        return cls(**kwargs, plant=dict(plant))
+        kwargs = drive_kwargs(_table(data, "drive", where, "drive"), where, "drive")
+        return cls(**kwargs, plant=dict(_table(data, "plant", where, "plant",
+                                               {"model": "rigid"})))
 
     @classmethod
     def load(cls, path: str | Path) -> DriveConfig:
         p = Path(path)
-        text = read_text(p)
-        try:
-            data = tomllib.loads(text)
-        except tomllib.TOMLDecodeError as exc:
-            raise InputError(f"{p}: invalid TOML: {exc}") from None
-        return cls.from_mapping(data, str(p))
+        return cls.from_mapping(_load_toml(p), str(p))
+
+
+def _table(data: Mapping[str, Any], key: str, where: str, path: str,
+           default: Mapping[str, Any] | None = None) -> Mapping[str, Any]:
+    """data[key] as a table ({} or ``default`` if absent); ``path`` names it in the error."""
+    value = data.get(key, {} if default is None else default)
+    if not isinstance(value, Mapping):
+        raise InputError(f"{where}: [{path}] must be a table, got {value!r}")
+    return value
+
+
+def drive_kwargs(drive: Mapping[str, Any], where: str, table: str) -> dict[str, Any]:
+    """The checked :class:`DriveConfig` fields of a ``[drive]`` table (``table``: its path in
+    the file, ``drive`` or ``nodes[2].drive``, for the messages)."""
+    kwargs: dict[str, Any] = {}
+    names = {f.name: f for f in fields(DriveConfig) if f.name != "plant"}
+    for key, value in drive.items():
+        if key not in names:
+            raise unknown_key(where, f"{table}.{key}", names)
+        lo, hi = _LIMITS[key]
+        is_float = isinstance(names[key].default, float)
+        if isinstance(value, bool) or not isinstance(value, (int, float) if is_float else int):
+            raise InputError(f"{where}: {table}.{key}: expected a number, got {value!r}")
+        if not lo <= value <= hi:
+            raise InputError(f"{where}: {table}.{key}: {value} outside {lo}..{hi}")
+        kwargs[key] = float(value) if is_float else value
+    return kwargs
+
+
+# ---------------------------------------------------------------------------- several nodes
+NODE_KEYS = ("node_id", "name", "bus", "drive", "plant")
+MAX_BUS = 255
+
+
+@dataclass(frozen=True)
+class NodeConfig:
+    """One CiA 402 node (one joint) of a plant file."""
+
+    node_id: int          # CANopen node-ID 1..127, unique on its bus
+    name: str             # joint name (messages, log file names)
+    bus: int              # bus index 0..255: `servo-rt plant --bus N` serves the nodes of bus N
+    drive: DriveConfig    # [drive] + [nodes.drive]; drive.plant = [plant] + [nodes.plant]
+    table: str = ""       # "nodes[2]" (0-based) in a [[nodes]] file, "" in the one-node form
+
+    @property
+    def plant_table(self) -> str:
+        """The node's [plant] table as error messages name it."""
+        return f"{self.table}.plant" if self.table else "plant"
+
+
+@dataclass(frozen=True)
+class PlantFile:
+    """A plant TOML: one node ([drive] + [plant], the node-ID from the command line) or the
+    nodes of a whole robot ([[nodes]] over shared [drive] / [plant] defaults)."""
+
+    where: str                     # the file, first in every message
+    nodes: tuple[NodeConfig, ...]
+    multi: bool                    # the [[nodes]] form
+    defaults: DriveConfig | None = None   # [[nodes]]: the shared [drive] and [plant]
+
+    @property
+    def buses(self) -> tuple[int, ...]:
+        return tuple(sorted({n.bus for n in self.nodes}))
+
+    def on_bus(self, bus: int | None) -> tuple[NodeConfig, ...]:
+        """The nodes one process serves: those of ``bus`` (all if None and there is one)."""
+        if bus is None:
+            if len(self.buses) > 1:
+                raise InputError(f"{self.where}: the nodes are on buses "
+                                 f"{', '.join(map(str, self.buses))}: choose one with --bus "
+                                 "(one process per bus)")
+            return self.nodes
+        got = tuple(n for n in self.nodes if n.bus == bus)
+        if not got:
+            raise InputError(f"{self.where}: --bus {bus}: no [[nodes]] table with bus = {bus} "
+                             f"(buses here: {', '.join(map(str, self.buses))})")
+        return got
+
+    @classmethod
+    def from_mapping(cls, data: Mapping[str, Any], where: str = "plant.toml",
+                     node_id: int | None = None) -> PlantFile:
+        """``node_id``: the one node's ID (the one-node form; default 1); with [[nodes]] the IDs
+        come from the file and giving one here is an error."""
+        if "nodes" not in data:
+            cfg = DriveConfig.from_mapping(data, where)
+            return cls(where, (NodeConfig(1 if node_id is None else node_id, "", 0, cfg),),
+                       False)
+        if node_id is not None:
+            raise InputError(f"{where}: --node-id: the node-IDs of a [[nodes]] file come from "
+                             "its nodes[].node_id")
+        for key in data:
+            if key not in ("drive", "plant", "nodes"):
+                raise unknown_key(where, key, ("drive", "plant", "nodes"))
+        raw = data["nodes"]
+        if not isinstance(raw, list) or not raw or not all(isinstance(t, Mapping) for t in raw):
+            raise InputError(f"{where}: nodes: must be one or more [[nodes]] tables")
+        shared_drive = drive_kwargs(_table(data, "drive", where, "drive"), where, "drive")
+        shared_plant = dict(_table(data, "plant", where, "plant", {"model": "rigid"}))
+        nodes = [_node(t, i, where, shared_drive, shared_plant) for i, t in enumerate(raw)]
+        defaults = DriveConfig(**shared_drive, plant=shared_plant)
+        seen: dict[tuple[int, int], str] = {}
+        names: dict[str, str] = {}
+        for n in nodes:
+            other = seen.setdefault((n.bus, n.node_id), n.table)
+            if other != n.table:
+                raise InputError(f"{where}: {n.table}.node_id: {n.node_id} is already the "
+                                 f"node-ID of {other} on bus {n.bus} (unique per bus)")
+            other = names.setdefault(n.name, n.table)
+            if other != n.table:
+                raise InputError(f"{where}: {n.table}.name: {n.name!r} is already the name of "
+                                 f"{other}")
+        return cls(where, tuple(nodes), True, defaults)
+
+    @classmethod
+    def load(cls, path: str | Path, node_id: int | None = None) -> PlantFile:
+        p = Path(path)
+        return cls.from_mapping(_load_toml(p), str(p), node_id)
+
+
+def flat_plant(t: Mapping[str, Any], where: str, table: str) -> dict[str, Any]:
+    """A [plant] table with its [plant.params] keys moved up beside model and substeps (the
+    drive accepts both layouts); a key given in both places is an error."""
+    out = {k: v for k, v in t.items() if k != "params"}
+    params = t.get("params", {})
+    if not isinstance(params, Mapping):
+        raise InputError(f"{where}: {table}.params: must be a table")
+    for key, value in params.items():
+        if key in out:
+            raise InputError(f"{where}: {table}.{key}: given both in [{table}] and in "
+                             f"[{table}.params]")
+        out[key] = value
+    return out
+
+
+def merge_plant(shared: Mapping[str, Any], own: Mapping[str, Any]) -> dict[str, Any]:
+    """A node's [plant] (both flat, :func:`flat_plant`): its own keys over the shared ones. A
+    node that names another model than the shared one inherits nothing of [plant]."""
+    if "model" in own and own["model"] != shared.get("model", "rigid"):
+        return dict(own)
+    return {**shared, **own}
+
+
+def _node(t: Mapping[str, Any], i: int, where: str, shared_drive: Mapping[str, Any],
+          shared_plant: Mapping[str, Any]) -> NodeConfig:
+    table = f"nodes[{i}]"
+    for key in t:
+        if key not in NODE_KEYS:
+            raise unknown_key(where, f"{table}.{key}", NODE_KEYS)
+    for key in ("node_id", "name"):
+        if key not in t:
+            raise InputError(f"{where}: {table}: missing key {key!r} (every [[nodes]] table "
+                             "has node_id and name)")
+    node_id, name, bus = t["node_id"], t["name"], t.get("bus", 0)
+    if isinstance(node_id, bool) or not isinstance(node_id, int) or not 1 <= node_id <= 127:
+        raise InputError(f"{where}: {table}.node_id: must be an integer 1..127, got {node_id!r}")
+    if not isinstance(name, str) or not name or not name.replace("_", "").isalnum():
+        raise InputError(f"{where}: {table}.name: must be a non-empty name of letters, digits "
+                         f"and _, got {name!r}")
+    if isinstance(bus, bool) or not isinstance(bus, int) or not 0 <= bus <= MAX_BUS:
+        raise InputError(f"{where}: {table}.bus: must be an integer 0..{MAX_BUS}, got {bus!r}")
+    own_drive = drive_kwargs(_table(t, "drive", where, f"{table}.drive"), where,
+                             f"{table}.drive")
+    own_plant = flat_plant(_table(t, "plant", where, f"{table}.plant"), where, f"{table}.plant")
+    plant = merge_plant(flat_plant(shared_plant, where, "plant"), own_plant)
+    cfg = DriveConfig(**{**shared_drive, **own_drive}, plant=plant)
+    return NodeConfig(node_id, name, bus, cfg, table)
+
+
+def _load_toml(p: Path) -> dict[str, Any]:
+    text = read_text(p)
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise InputError(f"{p}: invalid TOML: {exc}") from None
+
 
 
 def example_plant_config_path() -> Path:

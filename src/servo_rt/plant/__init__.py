@@ -8,11 +8,12 @@ from servo_rt.plant.model import Measurement, Plant, PlantParams, hd_spring_torq
 from servo_rt.plant.params import PARAM_CLASSES, HdArmParams, SpongParams, TwoMassParams
 
 
-def drive_port(model: str, params: dict, cfg: object, where: str = "plant.toml") -> object:
+def drive_port(model: str, params: dict, cfg: object, where: str = "plant.toml",
+               table: str = "plant") -> object:
     """PlantPort of a C plant model for the simulated drive (see servo_rt.plant.drive)."""
     from servo_rt.plant.drive import drive_port as make
 
-    return make(model, params, cfg, where)
+    return make(model, params, cfg, where, table)
 
 __all__ = ["PARAM_CLASSES", "HdArmParams", "Measurement", "Plant", "PlantParams", "SpongParams",
            "TwoMassParams", "drive_port", "hd_spring_torque", "load_plant", "params_from_mapping",

@@ -27,16 +27,18 @@ from servo_rt.plant.params import PARAM_CLASSES
 PLANT_KEYS = ("model", "substeps", "params")
 
 
-def unknown_model(where: str, model: object, extra: tuple[str, ...] = ()) -> InputError:
+def unknown_model(where: str, model: object, extra: tuple[str, ...] = (),
+                  table: str = "plant") -> InputError:
     """``where: plant.model: unknown model 'two_mas'; did you mean 'two_mass'? (...)``."""
     known = (*extra, *PARAM_CLASSES)
-    return InputError(f"{where}: plant.model: unknown model {model!r}"
+    return InputError(f"{where}: {table}.model: unknown model {model!r}"
                       f"{did_you_mean(str(model), known)} (known: {', '.join(known)})")
 
 
 def params_from_mapping(model: str, values: dict[str, Any], where: str,
-                        table: str = "plant.params") -> PlantParams:
-    """The model's parameters; ``where`` (the file) and ``table`` name an unknown key."""
+                        table: str = "plant.params", scope: str = "") -> PlantParams:
+    """The model's parameters; ``where`` (the file) and ``table`` name an unknown key,
+    ``scope`` (e.g. ``"nodes[2]: "``) a bad value."""
     if model not in PARAM_CLASSES:
         raise unknown_model(where, model)
     cls = PARAM_CLASSES[model]
@@ -47,7 +49,7 @@ def params_from_mapping(model: str, values: dict[str, Any], where: str,
     try:
         return cls(**values)  # type: ignore[return-value]
     except InputError as exc:
-        raise InputError(f"{where}: {exc}") from None
+        raise InputError(f"{where}: {scope}{exc}") from None
 
 
 def plant_from_table(doc: dict[str, Any], where: str) -> tuple[PlantParams, int]:

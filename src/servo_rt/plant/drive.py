@@ -41,39 +41,44 @@ class PlantDrivePort:
 
 
 def drive_port(model: str, params: dict[str, Any], cfg: Any,
-               where: str = "plant.toml") -> PlantDrivePort:
+               where: str = "plant.toml", table: str = "plant") -> PlantDrivePort:
     """The plant of the drive's ``[plant]`` table; ``where`` (the file) starts every error,
-    which names the table the key is in (``plant.X`` or ``plant.params.X``)."""
+    which names the table the key is in (``plant.X`` or ``plant.params.X``; ``table`` is
+    that table's path, e.g. ``nodes[2].plant`` for a node of a multi-node file)."""
     if model not in PARAM_CLASSES:
-        raise unknown_model(where, model, ("rigid",))
+        raise unknown_model(where, model, ("rigid",), table)
     names = PARAM_CLASSES[model].names()
     values = dict(params)
     nested = values.pop("params", None)  # the layout of `servo-rt sim`: [plant.params]
     for key in values:
         if key != "substeps" and key not in names:
-            raise unknown_key(where, f"plant.{key}", ("model", "substeps", "params", *names))
+            raise unknown_key(where, f"{table}.{key}", ("model", "substeps", "params", *names))
     if nested is not None:
         if not isinstance(nested, dict):
-            raise InputError(f"{where}: plant.params: must be a table")
+            raise InputError(f"{where}: {table}.params: must be a table")
         for key in nested:
             if key not in names:
-                raise unknown_key(where, f"plant.params.{key}", names)
+                raise unknown_key(where, f"{table}.params.{key}", names)
         dup = sorted(set(nested) & set(values) - {"substeps"})
         if dup:
-            raise InputError(f"{where}: plant.{dup[0]}: given both in [plant] and in "
-                             "[plant.params]")
+            raise InputError(f"{where}: {table}.{dup[0]}: given both in [{table}] and in "
+                             f"[{table}.params]")
         values.update(nested)
     substeps = values.pop("substeps", 4)
     if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
-        raise InputError(f"{where}: plant.substeps: must be an integer >= 1, got {substeps!r}")
+        raise InputError(f"{where}: {table}.substeps: must be an integer >= 1, "
+                         f"got {substeps!r}")
     if model == "hd_arm":
         ratio = float(cfg.gear_motor_revs) / float(cfg.gear_shaft_revs)
         counts = float(cfg.encoder_counts)
-        for key, drive_value, obj in (("N", ratio, "drive.gear_motor_revs/gear_shaft_revs"),
-                                      ("enc_counts", counts, "drive.encoder_counts")):
+        drive = table[: -len("plant")] + "drive"
+        for key, drive_value, obj in (("N", ratio, f"{drive}.gear_motor_revs/gear_shaft_revs"),
+                                      ("enc_counts", counts, f"{drive}.encoder_counts")):
             if key in values and float(values[key]) != drive_value:
-                raise InputError(f"{where}: plant.{key} = {values[key]} disagrees with {obj} = "
-                                 f"{drive_value:g}; leave plant.{key} out to use the drive's")
+                raise InputError(f"{where}: {table}.{key} = {values[key]} disagrees with {obj} "
+                                 f"= {drive_value:g}; leave {table}.{key} out to use the "
+                                 "drive's")
             values[key] = drive_value
-    p = params_from_mapping(model, values, where)
+    scope = "" if table == "plant" else f"{table[: -len('.plant')]}: "
+    p = params_from_mapping(model, values, where, f"{table}.params", scope)
     return PlantDrivePort(Plant(p, substeps))
