@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import socket
 import struct
+import sys
 import threading
 import time
 import uuid
@@ -479,3 +480,76 @@ def test_cli_checks_the_file_before_the_bus(tmp_path: Path,
     assert err.count("\n") == 0 and f"{p}: nodes[1].node_id: 1 is already" in err, err
     assert main(["plant", "--config", str(ROBOT), "--interface", "virtual"]) != 0
     assert "choose one with --bus" in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------------------- namespace
+def _netns() -> tuple[bool, str]:
+    hil = Path(__file__).resolve().parents[2] / "hil"
+    if str(hil) not in sys.path:
+        sys.path.insert(0, str(hil))
+    from netns import netns_available
+
+    ok, why = netns_available()
+    return bool(ok), str(why)
+
+
+_NS_OK, _NS_WHY = _netns()
+
+
+@pytest.mark.netns
+@pytest.mark.skipif(not _NS_OK, reason=_NS_WHY)
+def test_plant_bus1_of_robot6_in_a_namespace(tmp_path: Path) -> None:
+    """``servo-rt plant --config robot6-plant.toml --bus 1`` over udp_multicast in a private
+    namespace made here: boot-up, SDO and SYNC answers of both nodes (elbow 3, wrist1 4)."""
+    import subprocess
+
+    import can
+    from netns import UDP_MULTICAST_CHANNEL, NetNamespace
+
+    from servo_rt.drive.process import read_step_log
+
+    exe = str(Path(sys.executable).parent / "servo-rt")
+    log = tmp_path / "bus1.csv"
+    ids = (3, 4)
+    with NetNamespace() as ns:
+        with ns.inside():
+            bus = can.Bus(interface="udp_multicast", channel=UDP_MULTICAST_CHANNEL, fd=False)
+        try:
+            plant = ns.popen([exe, "plant", "--config", str(ROBOT), "--bus", "1",
+                              "--interface", "udp_multicast", "--channel",
+                              UDP_MULTICAST_CHANNEL, "--log", str(log), "-v"],
+                             stderr=subprocess.PIPE, text=True)
+
+            def collect(want: set[int], timeout: float) -> dict[int, bytes]:
+                seen: dict[int, bytes] = {}
+                t0 = time.monotonic()
+                while not want <= set(seen) and time.monotonic() - t0 < timeout:
+                    m = bus.recv(0.1)
+                    if m is not None and m.arbitration_id in want:
+                        seen[m.arbitration_id] = bytes(m.data)
+                return seen
+
+            assert set(collect({0x703, 0x704}, 20.0)) == {0x703, 0x704}      # boot-ups
+            for i in ids:
+                bus.send(can.Message(arbitration_id=0x600 + i, is_extended_id=False,
+                                     data=f.sdo_initiate_upload(0x6091, 1)))
+            sdo = collect({0x583, 0x584}, 5.0)
+            assert {c: struct.unpack_from("<I", d, 4)[0] for c, d in sdo.items()} == \
+                {0x583: 120, 0x584: 100}                                    # gear ratios
+            bus.send(can.Message(arbitration_id=0, is_extended_id=False,
+                                 data=f.encode_nmt(f.NmtCommand.START, 0)))
+            time.sleep(0.05)
+            want = {c + i for c in (0x180, 0x280, 0x380) for i in ids}
+            answered = 0
+            for _ in range(50):
+                bus.send(can.Message(arbitration_id=0x080, is_extended_id=False, data=b""))
+                answered += set(collect(want, 0.2)) == want
+            assert answered == 50
+            ns.stop(plant)
+            err = plant.stderr.read() if plant.stderr else ""
+            assert "cyclic path in C (one thread for all nodes)" in err, err
+        finally:
+            bus.shutdown()
+    for name in ("elbow", "wrist1"):
+        rows = read_step_log(tmp_path / f"bus1.{name}.csv")
+        assert len(rows) == 50 and [r["k"] for r in rows] == list(range(50))
