@@ -21,6 +21,18 @@ dataclass defaults below are the bare drive of the unit tests and the shipped ED
     [plant]
     model = "rigid"              # "rigid" stand-in, or a model of servo_rt.plant
     # model parameters ...
+
+Several nodes (:class:`PlantFile`, ``servo-rt plant --bus N``; docs/plant.md): [drive] and
+[plant] are the shared defaults, and each ``[[nodes]]`` table is one node on top of them::
+
+    [[nodes]]
+    node_id = 3                  # CANopen node-ID 1..127, unique per bus
+    name = "elbow"               # joint name
+    bus = 1                      # bus index 0..255 (default 0)
+    [nodes.drive]                # DriveConfig keys of this node
+    gear_motor_revs = 120
+    [nodes.plant]                # [plant] / [plant.params] keys of this node
+    mgl = 15.2                   # N*m, link side
 """
 from __future__ import annotations
 
