@@ -1,17 +1,19 @@
-"""The real daemon loop at 2 kHz while a client streams waypoints and polls status, beside the
-bare C clock_nanosleep loop and cyclictest in the same run (issue 5's benchmark).
+"""The real daemon at 2 kHz while a client streams waypoints and polls status, beside the bare
+C clock_nanosleep loop and cyclictest in the same run (issue 5's benchmark, with issue 9's
+GIL-hog phase).
 
     .venv/bin/python -m pytest bench/test_daemon_jitter.py -s --benchmark-enable
 
 Runs ``servo-rt bench daemon``: the simulated drive and the daemon in their own processes inside
 a private network namespace created for the run (udp_multicast; needs root, skipped otherwise),
-once with the C fast path (the cyclic exchange in one C call per tick, the default) and once
-with the Python exchange, each 30 s of streaming ``append`` requests (singular and regular waypoints, back and forth) with
-``status`` polled at 20 Hz, and the bare loop and cyclictest for 15 s before and 15 s after.
-Prints the table (p50, p99, p99.9, max, overruns of wake and start latency and cycle time, in
-us) with the ratios to the bare loop of this run; the goal (the daemon's start-latency p99
-within 1.5x of the bare loop's, judged on the C path) is reported, not asserted: a shared VM's latency varies from run
-to run (docs/benchmarks.md). Asserted: the run completed and produced the table.
+once without and once with a GIL hog (a Python thread of the daemon holding the GIL for 50 ms
+once a second), each 30 s of streaming ``append`` requests (singular and regular waypoints,
+back and forth) with ``status`` polled at 20 Hz, and the bare loop and cyclictest for 15 s
+before and 15 s after. Prints the table (p50, p99, p99.9, max, overruns of the servo thread's
+start latency, SYNC out and cycle time, in us) with the ratios to the bare loop of this run;
+the goals (start p99 within 1.2x, SYNC out p99 within 1.5x of the bare loop's p99, with the
+hog) are reported, not asserted: a shared VM's latency varies from run to run
+(docs/benchmarks.md). Asserted: the run completed and produced the table.
 
 SERVO_RT_BENCH_DAEMON_S sets the seconds of streaming (default 30, the issue's minimum; e.g. 5
 for a quick local run); the baselines take as long, split before/after.
@@ -57,9 +59,10 @@ def test_daemon_jitter(benchmark, tmp_path):
         with open(os.path.join(results, "daemon_jitter.json"), "w") as f:
             json.dump(doc, f, indent=1)
     names = [r["name"] for r in doc["latency"]]
-    assert names[0] == "bare C" and "daemon C path start" in names and \
-        "daemon Py path start" in names
-    assert doc["daemon"]["fast"]["path"] == "C fast path"
+    assert names[0] == "bare C" and "servo thread start" in names and \
+        "servo thread, GIL hog start" in names
+    assert doc["daemon"]["socket"]["path"] == "bus socket"
+    assert doc["daemon"]["socket + GIL hog"]["gil_hogs"] > 0
     for path, cl in doc["client"].items():
         if cl["fault"]:  # reported (the figures cover the stream up to it), not failed
             print(f"warning: the {path} path daemon went to FAULT during the stream: "

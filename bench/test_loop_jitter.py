@@ -30,4 +30,4 @@ def test_loop_jitter(benchmark):
     for name, r in report.ratios().items():
         benchmark.extra_info[f"{name} p99 ratio"] = r["p99"]
     names = [r.name for r in report.results]
-    assert names[:3] == ["bare C", "python", "python + 1 busy"]
+    assert names[:3] == ["bare C", "servo thread", "servo thread + 1 busy"]

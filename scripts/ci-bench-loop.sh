@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # CI: short runs of the loop-jitter benchmarks; prints their tables (issue 5, item 8).
-#   servo-rt bench loop    bare C loop vs the Python loop thread vs cyclictest
-#   servo-rt bench daemon  the real daemon loop while a client streams waypoints and polls
-#                          status, beside the bare loop and cyclictest (root: private netns)
+#   servo-rt bench loop    bare C loop vs the C servo thread (idle, beside a GIL hog) vs cyclictest
+#   servo-rt bench daemon  the real daemon while a client streams waypoints and polls
+#                          status, GIL hog off and on, beside the bare loop and cyclictest
+#                          (root: private netns)
 # Seconds: SERVO_RT_CI_BENCH_S (default 5 per scenario / of streaming). JSON and PNG go to
 # out/bench/ (BENCH_RESULTS). The figures are reported, never asserted: the exit status is
 # non-zero only if a benchmark could not run at all.
