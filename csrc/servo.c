@@ -119,15 +119,16 @@ int srt_servo_set_buffers(srt_servo *S, int64_t *sync_out, uint64_t cap)
 
 /* ------------------------------------------------------------------------------ the stop */
 int srt_servo_plan_stop(const srt_state *from, double t0, double acc, double jerk,
-                        double q_min, double q_max, srt_segment *out)
+                        double q_min, double q_max, double t_min, srt_segment *out)
 {
-    if (!from || !out || !isfinite(t0) || !(isfinite(acc) && acc > 0.0) || !(jerk > 0.0))
+    if (!from || !out || !isfinite(t0) || !(isfinite(acc) && acc > 0.0) || !(jerk > 0.0) ||
+        !(t_min >= 0.0))
         return SRT_E_ARG;
     const double q = from->q, v = from->v, a = from->a, j = from->j;
     if (!isfinite(q) || !isfinite(v) || !isfinite(a) || !isfinite(j)) return SRT_E_ARG;
     double T = fmax(0.05, 4.4 * fabs(v) / acc);
     if (isfinite(jerk)) T = fmax(T, 4.0 * fabs(a) / jerk);
-    T = fmin(T, 5.0);
+    T = fmin(fmax(T, t_min), 5.0);
     double qf = q + v * T / 2.0 + a * T * T / 10.0;
     qf = fmin(fmax(qf, q_min), q_max);
     /* Hermite septic in x = (t - t0)/T: c0..c3 from the start state, c4..c7 from rest at qf */
@@ -194,6 +195,7 @@ static void hold_here(srt_servo_axis *A)
     srt_queue_reset(&A->ax->queue, A->res.t, &h);
 }
 
+/* One command for one axis (c->arg of a STOP: its minimum duration, s). */
 static void apply_one(srt_servo_axis *A, const srt_servo_cmd *c)
 {
     switch (c->kind) {
@@ -216,8 +218,9 @@ static void apply_one(srt_servo_axis *A, const srt_servo_cmd *c)
             const double t0 = A->res.t;    /* the last tick's time and reference */
             hold_here(A);
             if (fabs(from.v) >= 1e-9 || fabs(from.a) >= 1e-9) {
+                const double t_min = isfinite(c->arg) && c->arg > 0.0 ? c->arg : 0.0;
                 if (srt_servo_plan_stop(&from, t0, A->stop_acc, A->stop_jerk, A->q_min, A->q_max,
-                                        &seg) == SRT_OK)
+                                        t_min, &seg) == SRT_OK)
                     srt_queue_push(&A->ax->queue, &seg);
             }
             A->mode = SRT_AX_STOPPING;

@@ -40,7 +40,9 @@
 /* Commands (srt_servo_cmd.kind). axis -1: every axis. */
 #define SRT_CMD_ENABLE       1
 #define SRT_CMD_DISABLE      2
-#define SRT_CMD_STOP         3   /* smooth stop from the current reference (RUN -> STOPPING) */
+#define SRT_CMD_STOP         3   /* smooth stop from the current reference (RUN -> STOPPING),
+                                  * over at least arg s (the same for every joint: a robot's
+                                  * joints stop together) */
 #define SRT_CMD_QUICK_STOP   4
 #define SRT_CMD_FAULT_RESET  5   /* FAULT -> OFF */
 #define SRT_CMD_FAULT        6   /* latch a fault found outside the cycle; arg_i: SRT_FAULT_* */
@@ -279,6 +281,6 @@ int srt_servo_cycle(srt_servo *S, const srt_tick_timing *timing);
 
 /* The stop the servo thread plans: a septic from `from` (q, v, a, j at t0) to rest at
  * q_f = q + v*T/2 + a*T^2/10 (clamped to [q_min, q_max]) over
- * T = clamp(max(0.05, 4.4*|v|/acc, 4*|a|/jerk), .., 5) s. */
+ * T = min(max(0.05, 4.4*|v|/acc, 4*|a|/jerk, t_min), 5) s. */
 int srt_servo_plan_stop(const srt_state *from, double t0, double acc, double jerk,
-                        double q_min, double q_max, srt_segment *out);
+                        double q_min, double q_max, double t_min, srt_segment *out);

@@ -18,8 +18,9 @@ class VirtualDrive:
     """A SimulatedDrive served by a thread on a private `virtual` channel."""
 
     def __init__(self, cfg: DriveConfig | None = None, node_id: int = 1,
-                 plant: PlantPort | None = None) -> None:
-        self.channel = f"servo-rt-{uuid.uuid4().hex}"
+                 plant: PlantPort | None = None, channel: str | None = None) -> None:
+        """``channel``: a channel of another VirtualDrive, for several nodes on one bus."""
+        self.channel = channel or f"servo-rt-{uuid.uuid4().hex}"
         self.records: list[StepRecord] = []
         self.drive = SimulatedDrive(node_id, cfg or DriveConfig(), plant or RigidInertia(J=1e-4),
                                     on_step=self.records.append)

@@ -37,9 +37,10 @@ def make_files(d: Path) -> None:
     (d / "kpp.toml").write_text(AXIS.replace("\nkp = ", "\nkpp = "))
     second = AXIS[AXIS.index("[[axes]]"):].replace('name = "joint1"', 'name = "joint2"') \
         .replace("node_id = 1", "node_id = 2")
-    # two axes fit one bus at 1 kHz (the daemon still drives one axis), not at 2 kHz
-    (d / "two_axes.toml").write_text((AXIS + second).replace("period_s = 0.0005 ",
-                                                            "period_s = 0.001  "))
+    # two axes fit one bus at 1 kHz, not at 2 kHz; a bus name that is not there
+    (d / "two_axes.toml").write_text((AXIS + second.replace('name = "joint2"',
+                                                            'name = "joint2"\nbus = "bus1"'))
+                                     .replace("period_s = 0.0005 ", "period_s = 0.001  "))
     (d / "bus_full.toml").write_text(AXIS + second)
     (d / "record_cfg.toml").write_text(AXIS.replace('file = ""', 'file = "/nonexistent/r.npz"'))
     (d / "plant_typo.toml").write_text(PLANT + "J_link = 0.1\n")
@@ -119,7 +120,8 @@ CASES: list[tuple[str, str]] = [
     ("run --config {d}/kpp.toml", "axes[0].pid.kpp: unknown key; did you mean 'kp'?"),
     ("run --config {d}/bin.toml", "bin.toml"),
     ("run --config {d}/missing.toml", "missing.toml"),
-    ("run --config {d}/two_axes.toml", "one axis per process"),
+    ("run --config {d}/two_axes.toml", ("axes[1].bus: no bus named 'bus1'; did you mean "
+                                        "'bus0'?")),
     ("run --config {d}/bus_full.toml", ("2 buses at 1000000 bit/s would fit: bus 1: joint1; "
                                         "bus 2: joint2; or keep this assignment with a period "
                                         "of at least 850 us")),

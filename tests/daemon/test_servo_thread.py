@@ -69,7 +69,7 @@ def test_stop_is_the_planners_septic_to_rest(q: float, v: float, a: float, j: fl
     acc, jerk = 20.0, 2000.0
     seg = ffi.new("srt_segment *")
     frm = ffi.new("srt_state *", {"q": q, "v": v, "a": a, "j": j})
-    assert lib.srt_servo_plan_stop(frm, 1.0, acc, jerk, -1e9, 1e9, seg) == 0
+    assert lib.srt_servo_plan_stop(frm, 1.0, acc, jerk, -1e9, 1e9, 0.0, seg) == 0
     T = min(max(0.05, 4.4 * abs(v) / acc, 4 * abs(a) / jerk), 5.0)
     qf = q + v * T / 2 + a * T * T / 10
     assert seg.T == pytest.approx(T, rel=1e-12)
@@ -84,6 +84,9 @@ def test_stop_is_the_planners_septic_to_rest(q: float, v: float, a: float, j: fl
     scale = 1.0 + np.abs(want).max(axis=0)
     assert np.all(np.abs(got - want) <= 1e-9 * scale)
     assert abs(got[-1, 1]) <= 1e-9 * scale[1] and abs(got[-1, 2]) <= 1e-9 * scale[2]
+    # a robot's joints stop together: at least t_min, at most 5 s
+    assert lib.srt_servo_plan_stop(frm, 1.0, acc, jerk, -1e9, 1e9, 0.7, seg) == 0
+    assert seg.T == pytest.approx(min(max(T, 0.7), 5.0), rel=1e-12)
 
 
 # ------------------------------------------------------------------ cycles stepped by hand

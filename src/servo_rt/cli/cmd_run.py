@@ -35,9 +35,6 @@ def check(args: argparse.Namespace) -> DaemonConfig:
                          "(107 bytes)")
     path = args.config or str(example_config_path())
     cfg = load_config(input_file("--config" if args.config else "", path))
-    if len(cfg.axes) != 1:
-        raise InputError(f"{cfg.source}: axes: servo-rt run drives one axis per process "
-                         f"(found {len(cfg.axes)}); run one daemon per axis")
     if args.record is None and cfg.telemetry.file:
         output_file(f"{cfg.source}: telemetry.file", cfg.telemetry.file, RECORD_SUFFIXES)
     if args.socket:

@@ -30,12 +30,16 @@ class Controller(Protocol):
     def disable(self, axis: str | None) -> dict[str, Any]: ...
 
     def move(self, axis: str | None, waypoints: Sequence[Waypoint],
-             options: Mapping[str, Any] | None = None) -> dict[str, Any]:
+             options: Mapping[str, Any] | None = None,
+             joints: Mapping[str, Sequence[Waypoint]] | None = None) -> dict[str, Any]:
         """Start a move from the current state (all waypoints accepted, or none).
-        ``options``: profile, feedforward, accel, more (docs/control-protocol.md)."""
+        ``options``: profile, feedforward, accel, more (docs/control-protocol.md).
+        ``joints``: a joint-space move instead (joint -> its waypoints, the same durations):
+        every joint named starts and arrives on the same tick."""
 
     def append(self, axis: str | None, waypoints: Sequence[Waypoint],
-               options: Mapping[str, Any] | None = None) -> dict[str, Any]:
+               options: Mapping[str, Any] | None = None,
+               joints: Mapping[str, Sequence[Waypoint]] | None = None) -> dict[str, Any]:
         """Stream more waypoints onto the running move (all or none)."""
 
     def stop(self, axis: str | None) -> dict[str, Any]: ...
@@ -93,18 +97,24 @@ class FakeController:
                                  f"{self.queue_cap - len(self.queue)}", code="busy")
 
     def move(self, axis: str | None, waypoints: Sequence[Waypoint],
-             options: Mapping[str, Any] | None = None) -> dict[str, Any]:
+             options: Mapping[str, Any] | None = None,
+             joints: Mapping[str, Sequence[Waypoint]] | None = None) -> dict[str, Any]:
         self.calls.append(("move", axis))
         self.last_options = dict(options or {})
+        if joints:
+            waypoints = next(iter(joints.values()))
         self._room(waypoints)
         self.sm.move()
         self.queue = list(waypoints)
         return self._ok()
 
     def append(self, axis: str | None, waypoints: Sequence[Waypoint],
-               options: Mapping[str, Any] | None = None) -> dict[str, Any]:
+               options: Mapping[str, Any] | None = None,
+               joints: Mapping[str, Sequence[Waypoint]] | None = None) -> dict[str, Any]:
         self.calls.append(("append", axis))
         self.last_options = dict(options or {})
+        if joints:
+            waypoints = next(iter(joints.values()))
         self._room(waypoints)
         self.sm.append()
         self.queue.extend(waypoints)

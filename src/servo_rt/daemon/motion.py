@@ -1,13 +1,18 @@
 """The motion-control API of the daemon: what the control socket's requests do.
 
 :class:`MotionControl` implements the control server's Controller interface
-(:mod:`servo_rt.daemon.controller`). It runs in the control thread: it checks a request
-against the state machine and the limits, plans it (the online planner, one or two waypoints
-of lookahead), pushes the segments into the axis' lock-free queue (this thread is the queue's
-only producer) and posts commands to the C servo thread (:mod:`servo_rt.daemon.servo`). It
-never waits inside the servo period and never touches the bus. A request that fails (bad
-waypoints, a planned path beyond the limits, a full queue) is refused whole: the planner is
-restored and nothing reaches the servo thread.
+(:mod:`servo_rt.daemon.controller`) for a robot of one or more joints. It runs in the control
+thread: it checks a request against the state machine and each joint's limits, plans it (the
+online planner per joint, one or two waypoints of lookahead), pushes the segments into each
+joint's lock-free queue (this thread is the queues' only producer) and posts commands to the
+C servo thread (:mod:`servo_rt.daemon.servo`). It never waits inside the servo period and
+never touches the bus. A request that fails (bad waypoints, a planned path beyond a joint's
+limits, a full queue) is refused whole: no joint's planner or queue changes.
+
+A joint-space move (``joints``) plans every joint named with the same start time and the
+same durations, so they all start on the same tick and arrive on the same tick; the others
+hold. enable, disable, stop, quick-stop and fault-reset are for the whole robot; a stop
+brings every joint to rest over the same time.
 
 The events that end a move or a stop, and faults, come from the servo thread's status block
 through the supervisor (:mod:`servo_rt.daemon.runtime`), which applies them to the same
@@ -59,34 +64,63 @@ def feedforward_of(ax: AxisSection) -> FeedForward | None:
     return None
 
 
-class MotionControl:
-    """One axis' requests (the Controller interface); see the module docstring."""
+@dataclass
+class Joint:
+    """One axis of the robot as the control thread plans it."""
 
-    def __init__(self, cfg: DaemonConfig, ax: AxisSection, axis: Axis, sm: StateMachine,
+    cfg: AxisSection
+    axis: Axis
+    limits: Limits
+    ff: FeedForward | None
+    ff_default: bool
+    index: int = 0                                      # in the servo thread
+    planner: OnlinePlanner | None = None
+    plan_end: tuple[float, tuple[float, float, float, float]] | None = None
+    ff_on: bool | None = None
+
+    @property
+    def name(self) -> str:
+        return self.cfg.name
+
+
+def joint_of(cfg: AxisSection, period: float) -> Joint:
+    ff = feedforward_of(cfg)
+    ff_default = bool(cfg.feedforward.enabled and ff is not None)
+    axis = Axis(cfg.pid_params(period), ff, ff_enabled=ff_default,
+                ref_mode="motor" if cfg.feedforward.reference == "motor" else "load")
+    lim = cfg.limits
+    return Joint(cfg, axis, Limits(lim.position_min_rad, lim.position_max_rad,
+                                   lim.velocity_rad_s, lim.acceleration_rad_s2,
+                                   lim.jerk_rad_s3), ff, ff_default)
+
+
+@dataclass
+class _Planned:
+    joint: Joint
+    table: SegmentTable
+    planner: OnlinePlanner | None
+    plan_end: tuple[float, tuple[float, float, float, float]]
+
+
+class MotionControl:
+    """The robot's requests (the Controller interface); see the module docstring."""
+
+    def __init__(self, cfg: DaemonConfig, joints: Sequence[Joint], sm: StateMachine,
                  lock: threading.RLock) -> None:
         self.cfg = cfg
-        self.ax_cfg = ax
-        self.axis = axis
+        self.joints = list(joints)
+        self.by_name = {j.name: j for j in self.joints}
         self.sm = sm
         self.lock = lock                           # shared with the supervisor's events
         self.period = cfg.loop.period_s
-        self.ff = feedforward_of(ax)
-        self.ff_default = bool(ax.feedforward.enabled and self.ff is not None)
-        lim = ax.limits
-        self._limits = {ax.name: Limits(lim.position_min_rad, lim.position_max_rad,
-                                        lim.velocity_rad_s, lim.acceleration_rad_s2,
-                                        lim.jerk_rad_s3)}
+        self._limits = {j.name: j.limits for j in self.joints}
         self.servo: ServoThread | None = None      # set by the supervisor before the start
-        self.index = 0                             # the axis' index in the servo thread
-        self._planner: OnlinePlanner | None = None
-        self._plan_end: tuple[float, tuple[float, float, float, float]] | None = None
-        self._ff_on: bool | None = None
         self.counters = {"segments_pushed": 0, "refused": 0}
         # what the supervisor needs to tell events from stale status copies
         self.push_cycles = 0                       # status.cycles right after the last push
         self.min_gen = 0                           # status must have applied this command
 
-    # ---- status the supervisor keeps (read here) -------------------------------------------
+    # ---- the servo thread --------------------------------------------------------------------
     def _now(self) -> float:
         assert self.servo is not None
         return float(self.servo.status().t)
@@ -95,11 +129,12 @@ class MotionControl:
         assert self.servo is not None
         return int(self.servo.status().cycles)
 
-    def _post(self, kind: str, arg_i: int = 0, *, sync: bool = True) -> int:
-        """Post a command for this axis; with ``sync`` the supervisor ignores status copies
+    def _post(self, kind: str, axis: int = -1, arg_i: int = 0, arg: float = 0.0, *,
+              sync: bool = True) -> int:
+        """Post a command (axis -1: all); with ``sync`` the supervisor ignores status copies
         published before the servo thread applied it."""
         assert self.servo is not None
-        gen = self.servo.post(kind, self.index, arg_i)
+        gen = self.servo.post(kind, axis, arg_i, arg)
         if sync:
             self.min_gen = gen
         return gen
@@ -119,13 +154,21 @@ class MotionControl:
         return self._limits
 
     def axis_ok(self, axis: str | None) -> None:
-        if axis is not None and axis != self.ax_cfg.name:
-            raise CommandRefused(f"no axis {axis!r}", code="unknown-axis")
+        if axis is not None and axis not in self.by_name:
+            raise CommandRefused(f"no axis {axis!r} (axes: {', '.join(self.by_name)})",
+                                 code="unknown-axis")
 
     def reply(self) -> dict[str, Any]:
-        return {"state": self.sm.state.value, "queue_depth": self.axis.depth}
+        return {"state": self.sm.state.value,
+                "queue_depth": max(j.axis.depth for j in self.joints)}
+
+    def _forget_plans(self) -> None:
+        for j in self.joints:
+            j.planner = None
+            j.plan_end = None
 
     def enable(self, axis: str | None, timeout: float = 2.0) -> dict[str, Any]:
+        """The whole robot (every drive to Operation enabled)."""
         self.axis_ok(axis)
         assert self.servo is not None
         with self.lock:
@@ -136,95 +179,146 @@ class MotionControl:
                 self.sm.enable()
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
-            a = self.servo.axis_status(self.index)
             if self.sm.state is State.FAULT:
                 raise CommandRefused(f"enable: the drive faulted: {self.sm.snapshot.detail}",
                                      code="state")
-            if a.engaged and int(self.servo.status().cmd_gen) >= self.min_gen:
+            st = self.servo.status()
+            if int(st.cmd_gen) >= self.min_gen and all(st.ax[j.index].engaged
+                                                        for j in self.joints):
                 return self.reply()
             time.sleep(0.002)
         from servo_rt.cia402.statemachine import state_from_statusword
 
-        sw = self.servo.axis_status(self.index).statusword
-        raise CommandRefused(f"enable: the drive did not reach Operation Enabled within "
-                             f"{timeout:g} s (drive state: {state_from_statusword(sw)})",
-                             code="state")
+        st = self.servo.status()
+        late = [f"{j.name}: {state_from_statusword(st.ax[j.index].statusword)}"
+                for j in self.joints if not st.ax[j.index].engaged]
+        raise CommandRefused(f"enable: not every drive reached Operation Enabled within "
+                             f"{timeout:g} s ({'; '.join(late)})", code="state")
 
     def disable(self, axis: str | None) -> dict[str, Any]:
         self.axis_ok(axis)
         with self.lock:
             self.sm.disable()
-            self._planner = None
-            self._plan_end = None
+            self._forget_plans()
             self._post("disable")
         return self.reply()
 
     def move(self, axis: str | None, waypoints: Sequence[Waypoint],
-             options: Mapping[str, Any] | None = None) -> dict[str, Any]:
-        self.axis_ok(axis)
+             options: Mapping[str, Any] | None = None,
+             joints: Mapping[str, Sequence[Waypoint]] | None = None) -> dict[str, Any]:
+        plan = self._request(axis, waypoints, joints)
         opts = MoveOptions(**options) if options else MoveOptions()
         with self.lock:
             if self.sm.state is not State.ENABLED:
                 self.sm.move()  # raises with the reason
-            t_end, q0 = self.axis.queue_end
-            t0 = max(self._now() + LEAD_S, t_end)
-            table = self._plan(None, (q0, 0.0, 0.0, 0.0), t0, waypoints, opts)
-            self._push(table, opts)
+            now = self._now()
+            subset = [self.by_name[n] for n in plan]
+            t0 = max([now + LEAD_S] + [j.axis.queue_end[0] for j in subset])
+            planned = [self._plan(j, None, (j.axis.queue_end[1], 0.0, 0.0, 0.0), t0, plan[j.name],
+                                  opts) for j in subset]
+            self._commit(planned, opts)
             self.sm.move()
-            return {**self.reply(), "t_start": t0, "t_end": self._plan_end[0] if self._plan_end
-                    else t0, "segments": len(table)}
+            t_end = max(p.plan_end[0] for p in planned)
+            return {**self.reply(), "t_start": t0, "t_end": t_end,
+                    "segments": sum(len(p.table) for p in planned),
+                    "joints": [j.name for j in subset]}
 
     def append(self, axis: str | None, waypoints: Sequence[Waypoint],
-               options: Mapping[str, Any] | None = None) -> dict[str, Any]:
-        self.axis_ok(axis)
+               options: Mapping[str, Any] | None = None,
+               joints: Mapping[str, Sequence[Waypoint]] | None = None) -> dict[str, Any]:
+        plan = self._request(axis, waypoints, joints)
         opts = MoveOptions(**options) if options else MoveOptions()
         with self.lock:
             if self.sm.state not in (State.ENABLED, State.MOVING):
                 self.sm.append()  # raises with the reason
-            planner = self._planner
             now = self._now()
-            if self._plan_end is None or self._plan_end[0] < now + LEAD_S * 0.5:
-                # nothing planned ahead (idle, or the queue ran dry): start from where it holds
-                planner = None
-                t_end, q0 = self.axis.queue_end
-                t0 = max(now + LEAD_S, t_end)
-                start = (q0, 0.0, 0.0, 0.0)
+            subset = [self.by_name[n] for n in plan]
+            ahead = [j.plan_end is not None and j.plan_end[0] >= now + LEAD_S * 0.5
+                     for j in subset]
+            if all(ahead):
+                ends = {j.plan_end[0] for j in subset if j.plan_end is not None}
+                if len(ends) > 1:
+                    raise CommandRefused("append: the joints named are at different points of "
+                                         "their streams; append to the joints a stream "
+                                         "started together", code="state")
+                t0 = ends.pop()
+                planned = [self._plan(j, j.planner, j.plan_end[1], t0, plan[j.name], opts)
+                           for j in subset if j.plan_end is not None]
             else:
-                t0, start = self._plan_end
-            table = self._plan(planner, start, t0, waypoints, opts)
-            self._push(table, opts)
+                # nothing planned ahead (idle, or the queue ran dry): start from where they hold
+                t0 = max([now + LEAD_S] + [j.axis.queue_end[0] for j in subset])
+                planned = [self._plan(j, None, (j.axis.queue_end[1], 0.0, 0.0, 0.0), t0,
+                                      plan[j.name], opts) for j in subset]
+            self._commit(planned, opts)
             self.sm.append()
-            return {**self.reply(), "segments": len(table),
-                    "pending_waypoints": self._planner.pending if self._planner else 0}
+            return {**self.reply(), "segments": sum(len(p.table) for p in planned),
+                    "pending_waypoints": max((p.planner.pending for p in planned
+                                              if p.planner is not None), default=0)}
 
-    def _push(self, table: SegmentTable, opts: MoveOptions) -> None:
-        """Into the C queue (this thread is its producer), after the feed-forward switch."""
-        ff = self.ff_default if opts.feedforward is None else (opts.feedforward and
-                                                                 self.ff is not None)
-        if ff != self._ff_on:
-            gen = self._post("feedforward", 1 if ff else 0, sync=False)
-            self._wait_applied(gen)
-            self._ff_on = ff
-        if len(table):
-            self.axis.push(table)
-            self.counters["segments_pushed"] += len(table)
+    def _request(self, axis: str | None, waypoints: Sequence[Waypoint],
+                 joints: Mapping[str, Sequence[Waypoint]] | None
+                 ) -> dict[str, Sequence[Waypoint]]:
+        """joint -> waypoints of a request: a joint-space one, or one axis' (named, or the
+        only one)."""
+        if joints:
+            for n in joints:
+                self.axis_ok(n)
+            return dict(joints)
+        self.axis_ok(axis)
+        if axis is None:
+            if len(self.joints) != 1:
+                raise CommandRefused(f"name the axis, or give joints (axes: "
+                                     f"{', '.join(self.by_name)})", code="bad-request")
+            axis = self.joints[0].name
+        return {axis: waypoints}
+
+    def _commit(self, planned: Sequence[_Planned], opts: MoveOptions) -> None:
+        """Every joint's plan fits: the feed-forward switch, the segments, the planner states."""
+        for p in planned:
+            j = p.joint
+            ff = j.ff_default if opts.feedforward is None else (opts.feedforward and
+                                                                  j.ff is not None)
+            if ff != j.ff_on:
+                self._wait_applied(self._post("feedforward", j.index, 1 if ff else 0,
+                                              sync=False))
+                j.ff_on = ff
+        for p in planned:
+            if len(p.table):
+                p.joint.axis.push(p.table)
+                self.counters["segments_pushed"] += len(p.table)
+            p.joint.planner = p.planner
+            p.joint.plan_end = p.plan_end
         self.push_cycles = self._cycles()
 
     def stop(self, axis: str | None) -> dict[str, Any]:
+        """Every joint to rest along its path over the same time (the longest any joint's
+        budget asks for)."""
         self.axis_ok(axis)
         with self.lock:
             if self.sm.state is State.MOVING:
-                self._planner = None
-                self._plan_end = None
-                self._post("stop")
+                self._forget_plans()
+                self._post("stop", arg=self._common_stop_time())
             self.sm.stop()
         return self.reply()
+
+    def _common_stop_time(self) -> float:
+        """The stop time of the slowest joint from the current references (the servo thread
+        plans each joint's stop over at least this long: srt_servo_plan_stop)."""
+        assert self.servo is not None
+        st = self.servo.status()
+        T = 0.0
+        for j in self.joints:
+            r = st.ax[j.index].ref
+            lim = j.limits
+            t = max(0.05, 4.4 * abs(r.v) / lim.acceleration_rad_s2,
+                    4 * abs(r.a) / lim.jerk_rad_s3 if math.isfinite(lim.jerk_rad_s3) else 0.0)
+            T = max(T, min(t, 5.0))
+        return T
 
     def quick_stop(self, axis: str | None) -> dict[str, Any]:
         self.axis_ok(axis)
         with self.lock:
-            self._planner = None
-            self._plan_end = None
+            self._forget_plans()
             if self.sm.state in (State.MOVING, State.ENABLED, State.STOPPING):
                 self._post("quick-stop")
             self.sm.quick_stop()
@@ -239,11 +333,23 @@ class MotionControl:
         return self.reply()
 
     # ---- planning (all or nothing) -----------------------------------------------------------
-    def _plan(self, planner: OnlinePlanner | None, start: tuple[float, float, float, float],
-              t0: float, wps: Sequence[Waypoint], opts: MoveOptions) -> SegmentTable:
-        """Plan ``wps`` (all or nothing); updates the planner state only on success."""
-        if opts.profile == "trapezoid":
-            return self._plan_trapezoid(start, t0, wps, opts)
+    def _plan(self, j: Joint, planner: OnlinePlanner | None,
+              start: tuple[float, float, float, float], t0: float, wps: Sequence[Waypoint],
+              opts: MoveOptions) -> _Planned:
+        """Plan ``wps`` of joint ``j`` (all or nothing); changes nothing of the joint."""
+        where = f"{j.name}: " if len(self.joints) > 1 else ""
+        try:
+            if opts.profile == "trapezoid":
+                return self._plan_trapezoid(j, start, t0, wps, opts)
+            return self._plan_septic(j, planner, start, t0, wps, opts)
+        except CommandRefused as exc:
+            if not where:
+                raise
+            raise CommandRefused(f"{where}{exc}", code=exc.code) from None
+
+    def _plan_septic(self, j: Joint, planner: OnlinePlanner | None,
+                     start: tuple[float, float, float, float], t0: float,
+                     wps: Sequence[Waypoint], opts: MoveOptions) -> _Planned:
         if opts.profile != "septic":
             raise CommandRefused(f"profile: unknown {opts.profile!r} (septic, trapezoid)",
                                  code="bad-request")
@@ -258,23 +364,20 @@ class MotionControl:
         if not opts.more:
             parts.append(trial.finish())
         table = SegmentTable.concat(parts)
-        self._check_path(table, wps)
-        if len(table) > self.axis.free:
+        self._check_path(table, wps, j.limits)
+        if len(table) > j.axis.free:
             raise CommandRefused(f"queue full: {len(table)} segments do not fit "
-                                 f"({self.axis.free} free)", code="busy")
-        self._planner = trial if opts.more else None
-        self._plan_end = (trial.t_end, trial.state)
-        return table
+                                 f"({j.axis.free} free)", code="busy")
+        return _Planned(j, table, trial if opts.more else None, (trial.t_end, trial.state))
 
-    def _plan_trapezoid(self, start: tuple[float, float, float, float], t0: float,
-                        wps: Sequence[Waypoint], opts: MoveOptions) -> SegmentTable:
+    def _plan_trapezoid(self, j: Joint, start: tuple[float, float, float, float], t0: float,
+                        wps: Sequence[Waypoint], opts: MoveOptions) -> _Planned:
         if len(wps) != 1:
             raise CommandRefused("trapezoid: give exactly one waypoint (target q, T = move "
                                  "time)", code="bad-waypoint")
         if any(abs(x) > 0 for x in start[1:]):
             raise CommandRefused("trapezoid: starts only from rest", code="state")
-        a = opts.accel if opts.accel is not None else self._limits[self.ax_cfg.name] \
-            .acceleration_rad_s2
+        a = opts.accel if opts.accel is not None else j.limits.acceleration_rad_s2
         d = wps[0].q - start[0]
         T = wps[0].T
         if d == 0:
@@ -287,18 +390,15 @@ class MotionControl:
         t_acc = (T - math.sqrt(disc)) / 2
         table = trapezoid_from_times(start[0], math.copysign(a, d), t_acc, T - 2 * t_acc, t_acc,
                                      t0)
-        self._check_path(table, wps)
-        self._planner = None
-        self._plan_end = (table.t_end, (wps[0].q, 0.0, 0.0, 0.0))
-        return table
+        self._check_path(table, wps, j.limits)
+        return _Planned(j, table, None, (table.t_end, (wps[0].q, 0.0, 0.0, 0.0)))
 
-    def _check_path(self, table: SegmentTable, wps: Sequence[Waypoint]) -> None:
+    def _check_path(self, table: SegmentTable, wps: Sequence[Waypoint], lim: Limits) -> None:
         """The planned path itself must respect the limits (not only its waypoints); checked in
         blocks so that no single numpy call holds the GIL for long (the control socket's other
         clients wait for it)."""
         if not len(table):
             return
-        lim = self._limits[self.ax_cfg.name]
         t_all = np.linspace(table.t_start, table.t_end, 40 * len(table) + 1)
         for b in range(0, len(t_all), CHECK_BLOCK):
             self._check_block(table, t_all[b:b + CHECK_BLOCK], lim)
@@ -327,4 +427,5 @@ class MotionControl:
                     f"-1 = the start)", code="bad-waypoint")
 
 
-__all__ = ["CHECK_BLOCK", "LEAD_S", "MotionControl", "MoveOptions", "feedforward_of"]
+__all__ = ["CHECK_BLOCK", "LEAD_S", "Joint", "MotionControl", "MoveOptions", "feedforward_of",
+           "joint_of"]

@@ -39,8 +39,9 @@ COMMANDS = ("enable", "disable", "move", "append", "stop", "quick-stop", "fault-
 # the fields each command accepts beside "id" and "cmd"
 _FIELDS: dict[str, tuple[str, ...]] = {
     "enable": ("axis",), "disable": ("axis",),
-    "move": ("axis", "waypoints", "profile", "feedforward", "accel", "more"),
-    "append": ("axis", "waypoints", "feedforward", "more"), "stop": ("axis",), "quick-stop": ("axis",),
+    "move": ("axis", "joints", "waypoints", "profile", "feedforward", "accel", "more"),
+    "append": ("axis", "joints", "waypoints", "feedforward", "more"), "stop": ("axis",),
+    "quick-stop": ("axis",),
     "fault-reset": ("axis",), "status": (), "subscribe": ("decimation", "fields"),
     "unsubscribe": (), "ping": (),
 }
@@ -94,6 +95,7 @@ class Request:
     decimation: int = 1
     fields: tuple[str, ...] | None = None
     options: Mapping[str, Any] | None = None   # move/append: profile, feedforward, accel, more
+    joints: Mapping[str, tuple[Waypoint, ...]] | None = None   # joint-space move/append
 
 
 PROFILES = ("septic", "trapezoid")
@@ -211,7 +213,18 @@ def parse_request(doc: Any, limits_of: Mapping[str, Limits] | None = None,
                                            f"({', '.join(limits_of)})", req_id)
 
     waypoints: tuple[Waypoint, ...] = ()
-    if "waypoints" in doc:
+    joints: dict[str, tuple[Waypoint, ...]] | None = None
+    if "joints" in doc:
+        try:
+            joints = parse_joint_waypoints(doc, limits_of or {})
+        except ProtocolError as exc:
+            exc.req_id = req_id
+            raise
+        if "axis" in doc:
+            raise ProtocolError(E_REQUEST, f"{cmd}: give axis (one joint) or joints, not both",
+                                req_id)
+        axis = None
+    elif "waypoints" in doc:
         raw = doc["waypoints"]
         if not isinstance(raw, list):
             raise ProtocolError(E_REQUEST, f"waypoints: expected a list, got {_jtype(raw)}", req_id)
@@ -269,7 +282,58 @@ def parse_request(doc: Any, limits_of: Mapping[str, Limits] | None = None,
             if not isinstance(raw_fields, list) or not all(isinstance(f, str) for f in raw_fields):
                 raise ProtocolError(E_REQUEST, "fields: expected a list of strings", req_id)
             fields = tuple(raw_fields)
-    return Request(req_id, cmd, axis, waypoints, decimation, fields, options)
+    return Request(req_id, cmd, axis, waypoints, decimation, fields, options, joints)
+
+
+def parse_joint_waypoints(doc: Mapping[str, Any], limits_of: Mapping[str, Limits]
+                          ) -> dict[str, tuple[Waypoint, ...]]:
+    """``"joints": [names], "waypoints": [{"T": s, "q": [..], "v": [..] | null, ...}]``: one
+    duration per waypoint for every joint named, values in the order of ``joints`` (null:
+    unknown, the planner chooses it; q required). Each joint's values are checked against
+    its own limits; the result maps each joint to its waypoints."""
+    names = doc["joints"]
+    if not isinstance(names, list) or not names or not all(isinstance(n, str) for n in names):
+        raise ProtocolError(E_REQUEST, "joints: expected a non-empty list of axis names")
+    if len(set(names)) != len(names):
+        dup = next(n for n in names if names.count(n) > 1)
+        raise ProtocolError(E_REQUEST, f"joints: {dup!r} given twice")
+    for n in names:
+        if limits_of and n not in limits_of:
+            raise ProtocolError(E_AXIS, f"joints: no axis {n!r} (axes: {', '.join(limits_of)})")
+    raw = doc.get("waypoints")
+    if not isinstance(raw, list):
+        raise ProtocolError(E_REQUEST, f"waypoints: expected a list, got {_jtype(raw)}")
+    if not raw:
+        raise ProtocolError(E_WAYPOINT, "waypoints: empty list")
+    if len(raw) > MAX_WAYPOINTS:
+        raise ProtocolError(E_WAYPOINT, f"waypoints: {len(raw)} in one request, more than "
+                                        f"{MAX_WAYPOINTS}; stream them with append")
+    out: dict[str, list[Waypoint]] = {n: [] for n in names}
+    for k, w in enumerate(raw):
+        where = f"waypoints[{k}]"
+        if not isinstance(w, dict):
+            raise ProtocolError(E_WAYPOINT, f"{where}: expected an object "
+                                            f'{{"T": s, "q": [..], ...}}, got {_jtype(w)}')
+        unknown = sorted(set(w) - set(_WP_KEYS))
+        if unknown:
+            raise ProtocolError(E_WAYPOINT, f"{where}.{unknown[0]}: unknown field (a "
+                                            f"joint-space waypoint has {', '.join(_WP_KEYS)})")
+        cols: dict[str, list[Any]] = {}
+        for key in ("q", "v", "a", "j"):
+            v = w.get(key)
+            if v is None and key != "q":
+                cols[key] = [None] * len(names)
+                continue
+            if not isinstance(v, list) or len(v) != len(names):
+                raise ProtocolError(E_WAYPOINT, f"{where}.{key}: expected a list of "
+                                                f"{len(names)} values (one per joint: "
+                                                f"{', '.join(names)})"
+                                                + ("" if key == "q" else " or null"))
+            cols[key] = v
+        for i, n in enumerate(names):
+            one = {"T": w.get("T"), **{key: cols[key][i] for key in cols}}
+            out[n].append(parse_waypoint(one, f"{where}.{n}", limits_of.get(n, Limits())))
+    return {n: tuple(v) for n, v in out.items()}
 
 
 def _jtype(v: Any) -> str:

@@ -27,6 +27,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -38,7 +39,7 @@ from servo_rt.core import Axis, lib
 from servo_rt.daemon.config import DaemonConfig
 from servo_rt.daemon.drive_link import DriveLink
 from servo_rt.daemon.exchange import PdoExchange
-from servo_rt.daemon.motion import MotionControl, MoveOptions, feedforward_of
+from servo_rt.daemon.motion import Joint, MotionControl, MoveOptions, feedforward_of, joint_of
 from servo_rt.daemon.protocol import Limits, Waypoint
 from servo_rt.daemon.recorder import Recorder
 from servo_rt.daemon.rt import CpuDmaLatency, keep_off_cpu
@@ -57,45 +58,72 @@ LINK_CHECK_S = 0.004        # EMCY and heartbeat checked this often (s)
 EMCY_WAIT_S = 0.05          # a drive fault is reported with its EMCY, awaited this long (s)
 
 
+@dataclass
+class AxisLink:
+    """One joint's drive: its link (boot, frames), its exchange for the servo thread."""
+
+    joint: Joint
+    link: DriveLink
+    bus: str
+    exchange: PdoExchange | None = None
+    emcy_detail: str = ""
+    fault_pending_since: float | None = None     # a drive fault waiting for its EMCY
+
+
 class Daemon:
-    """One axis over CAN through the C servo thread; the control server's Controller."""
+    """A robot of one or more joints on one or more CAN buses, through the C servo thread;
+    the control server's Controller."""
 
     def __init__(self, cfg: DaemonConfig, bus: Any, *, record: str | None = None,
                  record_timing: int = 0, fast: bool | None = None) -> None:
-        if len(cfg.axes) != 1:
-            raise InputError(f"{cfg.source}: axes: servo-rt run drives one axis per process "
-                             f"(found {len(cfg.axes)}); run one daemon per axis")
+        """``bus``: the python-can bus (one bus), or bus name -> bus (``[[buses]]``)."""
         self.cfg = cfg
-        self.bus = bus
+        self.buses: dict[str, Any] = dict(bus) if isinstance(bus, Mapping) else \
+            {cfg.bus.name: bus}
+        missing = [b.name for b in cfg.buses if b.name not in self.buses]
+        if missing:
+            raise InputError(f"{cfg.source}: buses: no python-can bus given for "
+                             f"{', '.join(missing)}")
         self.record_timing = record_timing  # per-tick SYNC-out samples kept (bench daemon)
-        self.ax_cfg = ax = cfg.axes[0]
         self.period = cfg.loop.period_s
-        ff = feedforward_of(ax)
-        self.axis = Axis(ax.pid_params(self.period), ff,
-                         ff_enabled=bool(ax.feedforward.enabled and ff is not None),
-                         ref_mode="motor" if ax.feedforward.reference == "motor" else "load")
-        self.link = DriveLink(bus, cfg, ax)
+        self.joints = [joint_of(ax, self.period) for ax in cfg.axes]
+        self.links = [AxisLink(j, DriveLink(self.buses[cfg.bus_of(j.cfg).name], cfg, j.cfg),
+                               cfg.bus_of(j.cfg).name) for j in self.joints]
         self.sm = StateMachine()
         self.lock = threading.RLock()          # state-machine transitions: commands and events
-        self.motion = MotionControl(cfg, ax, self.axis, self.sm, self.lock)
+        self.motion = MotionControl(cfg, self.joints, self.sm, self.lock)
         self._fast = fast
         ring_n = max(1, int(cfg.telemetry.ring_s / self.period))
         self.ring = TelemetryRing(ring_n)
         path = record if record is not None else cfg.telemetry.file
         self.recorder = Recorder(Path(path), cfg.telemetry.decimation) if path else None
         self.servo: ServoThread | None = None
-        self.endpoint: BusEndpoint | None = None
-        self.exchange: PdoExchange | None = None
-        self._status: Any = None               # the last status copy (mainline thread)
-        self._emcy_detail = ""
+        self.endpoints: dict[str, BusEndpoint] = {}
+        self._bus_index: dict[str, int] = {}
         self._hb_from = math.inf                 # heartbeat checked from then on (monotonic s)
-        self._fault_pending_since: float | None = None   # a drive fault waiting for its EMCY
         self.counters: dict[str, int] = {"samples_lost": 0, "frames_lost": 0}
         self._mainline_thread: threading.Thread | None = None
         self._stop_mainline = threading.Event()
         self._dma: CpuDmaLatency | None = None
         self._shutdown = threading.Event()
         self.warnings: list[str] = []
+
+    # the first joint, for the callers of a one-axis daemon
+    @property
+    def axis(self) -> Axis:
+        return self.joints[0].axis
+
+    @property
+    def link(self) -> DriveLink:
+        return self.links[0].link
+
+    @property
+    def ax_cfg(self) -> Any:
+        return self.cfg.axes[0]
+
+    @property
+    def endpoint(self) -> BusEndpoint | None:
+        return self.endpoints.get(self.cfg.bus.name)
 
     # ================================================================ Controller
     def limits(self) -> Mapping[str, Limits]:
@@ -108,12 +136,14 @@ class Daemon:
         return self.motion.disable(axis)
 
     def move(self, axis: str | None, waypoints: Sequence[Waypoint],
-             options: Mapping[str, Any] | None = None) -> dict[str, Any]:
-        return self.motion.move(axis, waypoints, options)
+             options: Mapping[str, Any] | None = None,
+             joints: Mapping[str, Sequence[Waypoint]] | None = None) -> dict[str, Any]:
+        return self.motion.move(axis, waypoints, options, joints)
 
     def append(self, axis: str | None, waypoints: Sequence[Waypoint],
-               options: Mapping[str, Any] | None = None) -> dict[str, Any]:
-        return self.motion.append(axis, waypoints, options)
+               options: Mapping[str, Any] | None = None,
+               joints: Mapping[str, Sequence[Waypoint]] | None = None) -> dict[str, Any]:
+        return self.motion.append(axis, waypoints, options, joints)
 
     def stop(self, axis: str | None) -> dict[str, Any]:
         return self.motion.stop(axis)
@@ -123,8 +153,9 @@ class Daemon:
 
     def fault_reset(self, axis: str | None) -> dict[str, Any]:
         reply = self.motion.fault_reset(axis)
-        self._emcy_detail = ""
-        self._fault_pending_since = None
+        for al in self.links:
+            al.emcy_detail = ""
+            al.fault_pending_since = None
         return reply
 
     def telemetry(self) -> TelemetryRing | None:
@@ -136,43 +167,63 @@ class Daemon:
         if servo is None:
             return {**snap, "t": 0.0, "axes": {}, "loop": {}, "counters": dict(self.counters)}
         st = servo.status()
-        a = st.ax[0]
-        drive = state_from_statusword(a.statusword)
+        axes: dict[str, Any] = {}
+        stale = missing = 0
+        for al in self.links:
+            j = al.joint
+            a = st.ax[j.index]
+            stale += int(a.stale_ticks)
+            missing += int(a.missing) if a.fault else 0
+            axes[j.name] = {
+                "position": float(a.meas), "reference": float(a.ref.q),
+                "velocity_ref": float(a.ref.v), "following_error": float(a.error),
+                "torque": float(a.tau), "torque_ff": float(a.tau_ff),
+                "queue_depth": int(a.depth), "starved": int(a.tick_status) == lib.SRT_STARVED,
+                "feedforward": bool(a.ff_enabled), "side": j.cfg.side, "bus": al.bus,
+                "node_id": j.cfg.node_id, "stale_ticks": int(a.stale_ticks),
+                "drive": {"state": str(state_from_statusword(a.statusword)),
+                          "statusword": int(a.statusword), "enabled": bool(a.engaged)},
+                "fault": fault_name(int(a.fault)) if a.fault else None,
+                "units": {"position": "rad", "torque": "N*m"}}
+        first = st.ax[self.joints[0].index]
         loop = servo.snapshot()
-        loop["exchange"] = self.endpoint.how if self.endpoint is not None else ""
-        cs = self.exchange.stats if self.exchange is not None else None
+        loop["exchange"] = "; ".join(f"{name}: {ep.how}" if len(self.endpoints) > 1 else ep.how
+                                     for name, ep in self.endpoints.items())
+        buses = {}
+        for name, b in self._bus_index.items():
+            cb = servo.cdata.bus[b]
+            buses[name] = {"frames_in": int(cb.frames_in), "frames_out": int(cb.frames_out),
+                           "dropped": int(cb.dropped), "own": int(cb.own),
+                           "send_errors": int(cb.send_errors)}
+        cs = self.links[0].exchange.stats if self.links[0].exchange is not None else None
         return {**snap,
                 "t": float(st.t),
-                "drive": {"state": str(drive), "statusword": int(a.statusword),
-                          "enabled": bool(a.engaged)},
-                "axes": {self.ax_cfg.name: {
-                    "position": float(a.meas), "reference": float(a.ref.q),
-                    "velocity_ref": float(a.ref.v), "following_error": float(a.error),
-                    "torque": float(a.tau), "torque_ff": float(a.tau_ff),
-                    "queue_depth": int(a.depth), "starved": int(a.tick_status) == lib.SRT_STARVED,
-                    "feedforward": bool(a.ff_enabled), "side": self.ax_cfg.side,
-                    "stale_ticks": int(a.stale_ticks),
-                    "units": {"position": "rad", "torque": "N*m"}}},
+                "drive": {"state": str(state_from_statusword(first.statusword)),
+                          "statusword": int(first.statusword), "enabled": bool(first.engaged)},
+                "axes": axes,
                 "loop": loop,
                 "counters": {**self.counters, **self.motion.counters,
-                             "feedback_missing": int(a.stale_ticks) + (int(a.missing) if
-                                                                       a.fault else 0),
-                             "stale_ticks": int(a.stale_ticks),
+                             "feedback_missing": stale + missing, "stale_ticks": stale,
                              "commands": int(st.cmds)},
                 "bus": {"cycles": int(cs.cycles), "complete": int(cs.complete),
                         "incomplete": int(cs.incomplete), "tpdos": int(cs.tpdos),
                         "other_frames": int(st.frames_rx), "dropped": int(cs.dropped),
-                        "send_errors": int(st.send_errors)} if cs is not None else {}}
+                        "send_errors": int(st.send_errors)} if cs is not None else {},
+                "buses": buses}
 
     # ================================================================ the mainline thread
     def _mainline(self) -> None:
         servo = self.servo
         assert servo is not None
         next_link = 0.0
+        route = {(al.bus, al.joint.cfg.node_id): al.link for al in self.links}
+        names = {b: name for name, b in self._bus_index.items()}
         while not self._stop_mainline.wait(MAINLINE_S):
             try:
-                for _, cob, data, stamp in servo.frames():
-                    self.link.dispatch(cob, data, stamp)
+                for b, cob, data, stamp in servo.frames():
+                    link = route.get((names.get(b, ""), cob & 0x7F))
+                    if link is not None:
+                        link.dispatch(cob, data, stamp)
                 now = time.monotonic()
                 if now >= next_link:
                     next_link = now + LINK_CHECK_S
@@ -186,15 +237,17 @@ class Daemon:
         """EMCY and heartbeat loss: FAULT commands to the servo thread (it zeroes the torque
         of the whole fault group in the next cycle)."""
         assert self.servo is not None
-        codes = self.link.new_emcy()
-        if codes:
-            self._emcy_detail = f"EMCY {', '.join(codes)} from node {self.ax_cfg.node_id}"
-            self._fault_pending_since = None
-            if self.sm.state is not State.FAULT:
-                self.servo.post("fault", 0, lib.SRT_FAULT_EMCY)
-        if self.sm.state is not State.FAULT and time.monotonic() >= self._hb_from and \
-                self.link.heartbeat_lost():
-            self.servo.post("fault", 0, lib.SRT_FAULT_HEARTBEAT)
+        for al in self.links:
+            node = al.joint.cfg.node_id
+            codes = al.link.new_emcy()
+            if codes:
+                al.emcy_detail = f"EMCY {', '.join(codes)} from node {node}"
+                al.fault_pending_since = None
+                if self.sm.state is not State.FAULT:
+                    self.servo.post("fault", al.joint.index, lib.SRT_FAULT_EMCY)
+            if self.sm.state is not State.FAULT and time.monotonic() >= self._hb_from and \
+                    al.link.heartbeat_lost():
+                self.servo.post("fault", al.joint.index, lib.SRT_FAULT_HEARTBEAT)
 
     def _telemetry(self, s: np.ndarray) -> None:
         if not len(s):
@@ -202,71 +255,78 @@ class Daemon:
         k = s["index"]
         t = k * self.period
         status = s["tick_status"]
-        for i in range(len(s)):
+        first = s["axis"] == self.joints[0].index      # the ring and the recording: joint 1
+        for i in np.flatnonzero(first):
             self.ring.push(int(k[i]), float(t[i]), float(s["ref_q"][i]), float(s["meas"][i]),
                            float(s["error"][i]), float(s["tau"][i]), int(status[i]))
         if self.recorder is not None:
-            self.recorder.push_samples(s, t, self.sm.state)
+            self.recorder.push_samples(s[first], t[first], self.sm.state)
 
     def _events(self, st: Any) -> None:
         """The status block as state-machine events (a copy taken after the last command the
         control thread posted, and after its last push)."""
-        self._status = st
-        a = st.ax[0]
         m = self.motion
-        link = self.link
-        link.sample.statusword = int(a.statusword)
-        link.sample.fresh = bool(a.fresh)
-        link.sample.position = float(a.meas)
+        for al in self.links:
+            a = st.ax[al.joint.index]
+            al.link.sample.statusword = int(a.statusword)
+            al.link.sample.fresh = bool(a.fresh)
+            al.link.sample.position = float(a.meas)
         if int(st.cmd_gen) < m.min_gen:
             return
         with self.lock:
             state = self.sm.state
-            if a.fault and state is not State.FAULT:
-                if self._wait_for_emcy(st):
+            faulted = [al for al in self.links if st.ax[al.joint.index].fault]
+            if faulted and state is not State.FAULT:
+                origin = self._origin(st, faulted[0])
+                if self._wait_for_emcy(st, origin):
                     return
-                reason, detail = self._fault_of(st, 0)
+                reason, detail = self._fault_of(st, origin)
+                a = st.ax[origin.joint.index]
                 log.error("FAULT %s: %s (cycle %d)", reason.value, detail, int(a.fault_tick))
                 self.sm.fault(reason, detail)
-                m._planner = None
-                m._plan_end = None
+                m._forget_plans()
                 return
-            mode = int(a.mode)
-            if state is State.MOVING and mode == lib.SRT_AX_RUN and a.engaged and \
-                    int(a.tick_status) == lib.SRT_HOLD and a.depth == 0 and \
-                    int(st.cycles) > m.push_cycles:
+            modes = [int(st.ax[j.index].mode) for j in self.joints]
+            if state is State.MOVING and int(st.cycles) > m.push_cycles and all(
+                    mode == lib.SRT_AX_RUN and st.ax[j.index].engaged and
+                    int(st.ax[j.index].tick_status) == lib.SRT_HOLD and st.ax[j.index].depth == 0
+                    for mode, j in zip(modes, self.joints)):
                 self.sm.motion_done()
             elif state is State.STOPPING:
                 quick = self.sm.snapshot.quick
-                if (not quick and mode == lib.SRT_AX_RUN) or (quick and mode == lib.SRT_AX_OFF):
+                want = lib.SRT_AX_OFF if quick else lib.SRT_AX_RUN
+                if all(mode == want for mode in modes):
                     self.sm.stopped()
 
-    def _wait_for_emcy(self, st: Any) -> bool:
+    def _origin(self, st: Any, al: AxisLink) -> AxisLink:
+        """The joint whose fault latched ``al`` (itself, unless it was stopped by its group)."""
+        a = st.ax[al.joint.index]
+        if int(a.fault) == lib.SRT_FAULT_GROUP:
+            for other in self.links:
+                if other.joint.index == int(a.fault_axis):
+                    return other
+        return al
+
+    def _wait_for_emcy(self, st: Any, al: AxisLink) -> bool:
         """A drive fault is reported with the drive's EMCY, which says why (it comes with the
         fault bit or a few ms later): True while it is awaited (at most EMCY_WAIT_S). The
         torque is already zero: the servo thread latched the fault in its cycle."""
-        a = st.ax[0]
-        origin = st.ax[int(a.fault_axis)] if int(a.fault) == lib.SRT_FAULT_GROUP and \
-            0 <= int(a.fault_axis) < int(st.n_axes) else a
-        if fault_name(int(origin.fault)) != "drive-fault" or self._emcy_detail:
+        if fault_name(int(st.ax[al.joint.index].fault)) != "drive-fault" or al.emcy_detail:
             return False
         now = time.monotonic()
-        if self._fault_pending_since is None:
-            self._fault_pending_since = now
-        if now - self._fault_pending_since < EMCY_WAIT_S:
+        if al.fault_pending_since is None:
+            al.fault_pending_since = now
+        if now - al.fault_pending_since < EMCY_WAIT_S:
             self._link_faults()
-            return not self._emcy_detail
+            return not al.emcy_detail
         return False
 
-    def _fault_of(self, st: Any, i: int) -> tuple[FaultReason, str]:
-        a = st.ax[i]
+    def _fault_of(self, st: Any, al: AxisLink) -> tuple[FaultReason, str]:
+        j = al.joint
+        a = st.ax[j.index]
         code = int(a.fault)
-        if code == lib.SRT_FAULT_GROUP and 0 <= int(a.fault_axis) < int(st.n_axes):
-            reason, detail = self._fault_of(st, int(a.fault_axis))
-            return reason, f"axis {int(a.fault_axis)}: {detail}"
         name = fault_name(code)
-        lim = self.ax_cfg.limits
-        node = self.ax_cfg.node_id
+        lim = j.cfg.limits
         value = float(a.fault_value)         # latched in the cycle of the fault
         if name == "feedback-lost":
             detail = f"no TPDO for {int(value)} ticks"
@@ -276,47 +336,65 @@ class Daemon:
             detail = (f"torque saturated at {lim.torque_nm:g} N*m for "
                       f"{lim.saturation_ticks(self.period) * self.period:g} s")
         elif name == "drive-fault":
-            why = f"; {self._emcy_detail}" if self._emcy_detail else ""   # the drive says why
+            why = f"; {al.emcy_detail}" if al.emcy_detail else ""   # the drive says why
             detail = f"drive statusword 0x{int(value):04X} (fault bit){why}"
         elif name == "emcy":
-            detail = self._emcy_detail or "EMCY"
+            detail = al.emcy_detail or "EMCY"
         elif name == "heartbeat-lost":
-            detail = (f"no heartbeat from node {node} within "
-                      f"{self.ax_cfg.heartbeat_timeout_s:g} s")
+            detail = (f"no heartbeat from node {j.cfg.node_id} within "
+                      f"{j.cfg.heartbeat_timeout_s:g} s")
         elif name == "overrun":
             detail = f"{int(value)} overruns in a row"
         else:
             detail = f"servo thread: {name} (code {code}, guard {int(a.guard)})"
             name = "internal"
+        if len(self.joints) > 1:
+            detail = f"joint {j.name}: {detail}"
         return FaultReason(name), detail
 
     # ================================================================ life cycle (main thread)
     def start(self, *, boot_timeout: float = 6.0,
               before_loop: Callable[[], None] | None = None) -> None:
-        """Boot the drive, then start the servo thread. ``before_loop`` runs in between: start
-        there every Python thread the daemon needs (the control server), before the servo
-        thread locks the process' memory (mlockall: a thread started after it populates its
-        whole stack first)."""
+        """Boot the drives, then start the servo thread. ``before_loop`` runs in between:
+        start there every Python thread the daemon needs (the control server), before the
+        servo thread locks the process' memory (mlockall: a thread started after it
+        populates its whole stack first)."""
         lp = self.cfg.loop
         self._dma = CpuDmaLatency(0) if lp.rt_priority else None
-        scaling = self.link.boot(boot_timeout)
-        log.info("drive %d booted: %d counts/rev, gear %g, rated torque %g N*m",
-                 self.ax_cfg.node_id, scaling.counts_per_rev, scaling.gear_ratio,
-                 scaling.rated_torque)
-        ep = self.endpoint = bus_endpoint(self.bus, lp.exchange, self.cfg.source, self._fast)
-        self.exchange = self.link.exchange(ep.fd, ep.udp)
+        from servo_rt.canopen.master import MasterError
+
+        for al in self.links:                 # one after the other: one receiver per bus
+            try:
+                scaling = al.link.boot(boot_timeout)
+            except (MasterError, TimeoutError) as exc:
+                b = self.cfg.bus_of(al.joint.cfg)
+                raise InputError(f"drive {al.joint.cfg.node_id} ({al.joint.name}) on "
+                                 f"{b.interface}:{b.channel}: {exc}") from None
+            log.info("drive %d (%s) booted: %d counts/rev, gear %g, rated torque %g N*m",
+                     al.joint.cfg.node_id, al.joint.name, scaling.counts_per_rev,
+                     scaling.gear_ratio, scaling.rated_torque)
         servo = self.servo = ServoThread(ServoSettings(
             period_s=lp.period_s, overrun=lp.overrun, rt_priority=lp.rt_priority, cpu=lp.cpu,
             mlockall=lp.mlockall, overrun_fault_after=lp.overrun_fault_after,
             tpdo_wait_s=lp.tpdo_wait * lp.period_s, record=self.record_timing))
-        udp = (ep.udp.family, ep.udp.address_bytes(), ep.udp.port) if ep.udp else None
-        b = servo.add_bus(ep.fd, sync_overflow=self.link.setup.sync_overflow,
-                          sync_index=self.exchange.sync_index, udp=udp)
-        lim = self.ax_cfg.limits
-        self.motion.index = servo.add_axis(
-            self.exchange.io, self.axis.cdata, b, group=self.ax_cfg.fault_group,
-            stop_acc=lim.acceleration_rad_s2,
-            stop_jerk=lim.jerk_rad_s3, q_min=lim.position_min_rad, q_max=lim.position_max_rad)
+        for b in self.cfg.buses:
+            ep = self.endpoints[b.name] = bus_endpoint(self.buses[b.name], lp.exchange,
+                                                       self.cfg.source, self._fast)
+            first = next((al for al in self.links if al.bus == b.name), None)
+            udp = (ep.udp.family, ep.udp.address_bytes(), ep.udp.port) if ep.udp else None
+            sync = first.link if first is not None else None
+            self._bus_index[b.name] = servo.add_bus(
+                ep.fd, sync_overflow=sync.setup.sync_overflow if sync else 0,
+                sync_index=sync.cx.sync_index if sync and sync.cx else 0, udp=udp)
+        for al in self.links:
+            ep = self.endpoints[al.bus]
+            al.exchange = al.link.exchange(ep.fd, ep.udp)
+            lim = al.joint.cfg.limits
+            al.joint.index = servo.add_axis(
+                al.exchange.io, al.joint.axis.cdata, self._bus_index[al.bus],
+                group=al.joint.cfg.fault_group, stop_acc=lim.acceleration_rad_s2,
+                stop_jerk=lim.jerk_rad_s3, q_min=lim.position_min_rad,
+                q_max=lim.position_max_rad)
         self.motion.servo = servo
         if before_loop is not None:
             before_loop()
@@ -330,8 +408,9 @@ class Daemon:
             # bounds how long the mainline thread (EMCY -> FAULT) waits behind the control
             # thread for the GIL; the servo thread itself never takes it
             sys.setswitchinterval(lp.switch_interval_s)
-        if ep.transport is not None:
-            ep.transport.start()
+        for ep in self.endpoints.values():
+            if ep.transport is not None:
+                ep.transport.start()
         self._mainline_thread = threading.Thread(target=self._mainline, name="servo-rt-mainline",
                                                  daemon=True)
         self._mainline_thread.start()
@@ -343,15 +422,17 @@ class Daemon:
         if not servo.running:
             raise RuntimeError(f"the servo thread did not start (errno "
                                f"{int(servo.cdata.thread_errno)})")
-        # the drive's heartbeats reach the master again from the servo thread's first cycle
-        # on (its start locks the memory: 0.1-0.4 s here); until one heartbeat timeout has
-        # passed after that, the consumer's last sighting is from the boot
-        self._hb_from = time.monotonic() + self.ax_cfg.heartbeat_timeout_s
+        # the drives' heartbeats reach the masters again from the servo thread's first cycle
+        # on; until one heartbeat timeout has passed after that, the consumers' last
+        # sighting is from the boot
+        self._hb_from = time.monotonic() + max(j.cfg.heartbeat_timeout_s for j in self.joints)
         self.warnings = servo.warnings()
         for w in self.warnings:
             log.warning("real-time set-up: %s", w)
-        log.info("servo thread on: %s, node %d, %g Hz", ep.how, self.ax_cfg.node_id,
-                 1 / lp.period_s)
+        for name, ep in self.endpoints.items():
+            log.info("servo thread on: %s, %s, %g Hz", ep.how,
+                     ", ".join(f"node {al.joint.cfg.node_id} ({al.joint.name})"
+                               for al in self.links if al.bus == name), 1 / lp.period_s)
 
     @property
     def ticks(self) -> int:
@@ -371,12 +452,13 @@ class Daemon:
                 log.error("the servo thread ended (errno %d)", int(self.servo.cdata.thread_errno))
                 break
 
-    def _axis_now(self) -> Any:
+    def _axes_now(self) -> list[Any]:
         assert self.servo is not None
-        return self.servo.axis_status(self.motion.index)
+        st = self.servo.status()
+        return [st.ax[j.index] for j in self.joints]
 
     def shutdown(self, timeout: float = 10.0) -> None:
-        """Controlled stop: a smooth stop if moving, then the drive disabled, then flush."""
+        """Controlled stop: a smooth stop if moving, then the drives disabled, then flush."""
         servo = self.servo
         if servo is not None and servo.running:
             if self.sm.state is State.MOVING:
@@ -387,19 +469,20 @@ class Daemon:
                 time.sleep(0.005)
             # let the arm settle on the held reference before the torque goes off
             settle_end = time.monotonic() + 1.0
-            q_prev = self._axis_now().meas
+            q_prev = [float(a.meas) for a in self._axes_now()]
             while self.sm.state is State.ENABLED and time.monotonic() < settle_end:
                 time.sleep(0.01)
-                a = self._axis_now()
-                moved = abs(a.meas - q_prev)
-                q_prev = a.meas
-                if moved < 1e-3 and abs(a.error) < 1e-3:
+                now = self._axes_now()
+                q = [float(a.meas) for a in now]
+                moved = max(abs(x - y) for x, y in zip(q, q_prev))
+                q_prev = q
+                if moved < 1e-3 and max(abs(float(a.error)) for a in now) < 1e-3:
                     break
             if self.sm.state is not State.FAULT:
                 self.disable(None)
             t_end = time.monotonic() + 0.2
-            while state_from_statusword(self._axis_now().statusword) is \
-                    DriveState.OPERATION_ENABLED and time.monotonic() < t_end:
+            while any(state_from_statusword(a.statusword) is DriveState.OPERATION_ENABLED
+                      for a in self._axes_now()) and time.monotonic() < t_end:
                 time.sleep(0.005)
         if servo is not None:
             servo.stop()
@@ -407,17 +490,24 @@ class Daemon:
         if self._mainline_thread is not None:
             self._mainline_thread.join(2.0)
         if servo is not None:
-            for _, cob, data, stamp in servo.frames():
-                self.link.dispatch(cob, data, stamp)
+            names = {b: name for name, b in self._bus_index.items()}
+            route = {(al.bus, al.joint.cfg.node_id): al.link for al in self.links}
+            for b, cob, data, stamp in servo.frames():
+                link = route.get((names.get(b, ""), cob & 0x7F))
+                if link is not None:
+                    link.dispatch(cob, data, stamp)
             self._telemetry(servo.samples())
             st = servo.status()
             self.counters["samples_lost"] = int(st.tel_lost)
             self.counters["frames_lost"] = int(st.frames_lost)
-            if self.exchange is not None and self.link.cx is not None:
-                self.link.cx.sync_index = int(servo.cdata.bus[0].sync_index)
-        if self.endpoint is not None:
-            self.endpoint.close()
-        self.link.close()
+            for al in self.links:
+                if al.link.cx is not None and al.bus in self._bus_index:
+                    al.link.cx.sync_index = int(servo.cdata.bus[self._bus_index[al.bus]]
+                                                .sync_index)
+        for ep in self.endpoints.values():
+            ep.close()
+        for al in self.links:
+            al.link.close()
         if self._dma is not None:
             self._dma.close()
         if self.recorder is not None:
@@ -442,23 +532,25 @@ def run_daemon(cfg: DaemonConfig, *, record: str | None = None, boot_timeout: fl
     from dataclasses import replace
 
     from servo_rt.bus import open_bus
-    from servo_rt.canopen.master import MasterError
     from servo_rt.daemon.server import ControlServer
 
-    bus_cfg = cfg.bus if allow_network else replace(cfg.bus, allow_network=False)
-    bus = open_bus(bus_cfg.bus_config())
-    daemon = Daemon(cfg, bus, record=record, record_timing=record_timing, fast=fast)
+    buses: dict[str, Any] = {}
+    try:
+        for b in cfg.buses:
+            bcfg = b if allow_network else replace(b, allow_network=False)
+            buses[b.name] = open_bus(bcfg.bus_config())
+    except BaseException:
+        for bus in buses.values():
+            bus.shutdown()
+        raise
+    daemon = Daemon(cfg, buses, record=record, record_timing=record_timing, fast=fast)
     install_signal_handlers(daemon)
     server = ControlServer(daemon, cfg.control.socket, mode=cfg.control.mode,
                            group=cfg.control.group, max_line_bytes=cfg.control.max_line_bytes,
                            max_clients=cfg.control.max_clients)
     try:
-        try:
-            # the control thread starts before the servo thread locks the memory
-            daemon.start(boot_timeout=boot_timeout, before_loop=server.start)
-        except (MasterError, TimeoutError) as exc:
-            raise InputError(f"drive {cfg.axes[0].node_id} on {cfg.bus.interface}:"
-                             f"{cfg.bus.channel}: {exc}") from None
+        # the control thread starts before the servo thread locks the memory
+        daemon.start(boot_timeout=boot_timeout, before_loop=server.start)
         if notifier is not None:
             notifier.ready(f"servo thread at {1 / cfg.loop.period_s:g} Hz, socket "
                            f"{cfg.control.socket}")
@@ -477,7 +569,8 @@ def run_daemon(cfg: DaemonConfig, *, record: str | None = None, boot_timeout: fl
             daemon.shutdown()
     finally:
         server.stop()          # safe if it never started
-        bus.shutdown()
+        for bus in buses.values():
+            bus.shutdown()
     st = daemon.sm.snapshot
     log.info("stopped in state %s%s", st.state.value,
              f" ({st.reason.value}: {st.detail})" if st.reason else "")

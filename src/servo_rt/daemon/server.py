@@ -349,7 +349,8 @@ class ControlServer:
             conn.sub = None
             return {"subscribed": was}
         if cmd in ("move", "append"):
-            return getattr(c, cmd)(req.axis, req.waypoints, options=req.options)
+            return getattr(c, cmd)(req.axis, req.waypoints, options=req.options,
+                                   joints=req.joints)
         method = {"enable": c.enable, "disable": c.disable, "stop": c.stop,
                   "quick-stop": c.quick_stop, "fault-reset": c.fault_reset}[cmd]
         return method(req.axis)
