@@ -82,7 +82,8 @@ def test_request_id_is_kept_in_errors():
 
 def test_axis_required_with_several_axes():
     lim = {"a": P.Limits(), "b": P.Limits()}
-    with pytest.raises(P.ProtocolError, match="axis: required with several axes"):
+    with pytest.raises(P.ProtocolError, match=r"axis \(one joint\) or joints: required with "
+                                              "several axes"):
         P.parse_request({"cmd": "move", "waypoints": [{"q": 0, "T": 1}]}, lim, None)
 
 
@@ -146,3 +147,44 @@ def test_at_most_max_waypoints_in_one_request():
                                                 for _ in range(P.MAX_WAYPOINTS)])
     assert len(line) <= ControlSection().max_line_bytes
     assert P.MAX_WAYPOINTS + 1 <= lib.SRT_QUEUE_CAP
+
+
+def test_joint_space_waypoints_are_checked_per_joint() -> None:
+    from servo_rt.daemon.protocol import Limits, ProtocolError, parse_request
+
+    lims = {"j1": Limits(-1.0, 1.0), "j2": Limits(-10.0, 10.0, velocity_rad_s=2.0)}
+    req = parse_request({"cmd": "move", "joints": ["j2", "j1"], "waypoints": [
+        {"T": 0.5, "q": [5.0, 0.5]}, {"T": 0.25, "q": [6.0, 0.9], "v": [1.5, None]}]}, lims)
+    assert req.axis is None and req.joints is not None and list(req.joints) == ["j2", "j1"]
+    assert [(w.q, w.T, w.v) for w in req.joints["j2"]] == [(5.0, 0.5, None), (6.0, 0.25, 1.5)]
+    assert [(w.q, w.v) for w in req.joints["j1"]] == [(0.5, None), (0.9, None)]
+
+    def err(doc: dict) -> str:
+        with pytest.raises(ProtocolError) as e:
+            parse_request({"cmd": "move", **doc}, lims)
+        return e.value.message
+
+    assert "waypoints[0].j1.q: 5 rad is beyond the position limits [-1, 1]" in err(
+        {"joints": ["j1"], "waypoints": [{"T": 1, "q": [5.0]}]})
+    assert "waypoints[0].j2.v: |3| rad/s is beyond the limit 2 rad/s" in err(
+        {"joints": ["j1", "j2"], "waypoints": [{"T": 1, "q": [0, 0], "v": [0, 3]}]})
+    assert "waypoints[0].q: expected a list of 2 values" in err(
+        {"joints": ["j1", "j2"], "waypoints": [{"T": 1, "q": [0]}]})
+    assert "joints: no axis 'j9'" in err({"joints": ["j9"], "waypoints": [{"T": 1, "q": [0]}]})
+    assert "joints: 'j1' given twice" in err(
+        {"joints": ["j1", "j1"], "waypoints": [{"T": 1, "q": [0, 0]}]})
+    assert "give axis (one joint) or joints, not both" in err(
+        {"axis": "j1", "joints": ["j1"], "waypoints": [{"T": 1, "q": [0]}]})
+    assert "waypoints[0].j1.T: duration must be > 0 s" in err(
+        {"joints": ["j1"], "waypoints": [{"T": 0, "q": [0]}]})
+
+
+def test_ctl_joint_space_arguments() -> None:
+    from servo_rt.cli.cmd_ctl import parse_joint_waypoint_arg
+    from servo_rt.errors import InputError
+
+    assert parse_joint_waypoint_arg("1,-1,0.5:0.8", 3, "w") == {"q": [1.0, -1.0, 0.5], "T": 0.8}
+    with pytest.raises(InputError, match="2 positions for 3 joints"):
+        parse_joint_waypoint_arg("1,2:0.5", 3, "w")
+    with pytest.raises(InputError, match="expected q1,q2,...:T"):
+        parse_joint_waypoint_arg("1,2,3", 3, "w")

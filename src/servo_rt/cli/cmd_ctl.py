@@ -5,6 +5,7 @@
     servo-rt ctl move 1.57,0,0,0,0.5                 # q,v,a,j,T; empty or "null" = unknown
     servo-rt ctl move --profile trapezoid --accel 20000 --no-ff 162:0.82   # Fig. 9 baseline
     servo-rt ctl append --file more.json             # a JSON list of waypoints
+    servo-rt ctl move --joints j1,j2,j3 1,-1,0.5:0.8 0,0,0:0.8   # joint space: all together
     servo-rt ctl status [--json]
     servo-rt ctl subscribe --decimation 20 --count 10
     servo-rt ctl raw '{"cmd": "ping"}'
@@ -56,6 +57,19 @@ def parse_waypoint_arg(text: str, where: str) -> dict[str, Any]:
     return {n: num(p, n, n in ("q", "T")) for n, p in zip(names, parts)}
 
 
+def parse_joint_waypoint_arg(text: str, n: int, where: str) -> dict[str, Any]:
+    """``q1,q2,...:T`` (one position per joint, rad; one duration, s) -> a joint-space
+    waypoint ``{"q": [..], "T": ..}``."""
+    qs, sep, T = text.rpartition(":")
+    if not sep:
+        raise InputError(f"{where}: expected q1,q2,...:T (one position per joint), got {text!r}")
+    parts = qs.split(",")
+    if len(parts) != n:
+        raise InputError(f"{where}: {len(parts)} positions for {n} joints")
+    q = [parse_waypoint_arg(f"{x}:1", where)["q"] for x in parts]
+    return {"q": q, "T": parse_waypoint_arg(f"0:{T}", where)["T"]}
+
+
 def _waypoints(args: argparse.Namespace) -> list[Any]:
     wps: list[Any] = []
     if args.file:
@@ -68,8 +82,11 @@ def _waypoints(args: argparse.Namespace) -> list[Any]:
         if not isinstance(data, list):
             raise InputError(f"--file {args.file}: expected a JSON list of waypoints")
         wps.extend(data)
+    joints = _joints(args)
     for i, text in enumerate(args.waypoint or []):
-        wps.append(parse_waypoint_arg(text, f"waypoint {i + 1} ({text!r})"))
+        where = f"waypoint {i + 1} ({text!r})"
+        wps.append(parse_joint_waypoint_arg(text, len(joints), where) if joints else
+                   parse_waypoint_arg(text, where))
     if not wps:
         raise InputError("no waypoints: give q:T pairs, q,v,a,j,T tuples or --file")
     return wps
@@ -118,6 +135,18 @@ def _move_options(args: argparse.Namespace) -> dict[str, Any]:
         if getattr(args, key, None) is not None:
             opts[key] = getattr(args, key)
     return opts
+
+
+def _joints(args: argparse.Namespace) -> list[str]:
+    spec = getattr(args, "joints", None)
+    if not spec:
+        return []
+    names = [n.strip() for n in spec.split(",")]
+    if not all(names):
+        raise InputError(f"--joints: empty name in {spec!r}")
+    if getattr(args, "axis", None):
+        raise InputError("--joints and --axis: give one (--joints: a joint-space move)")
+    return names
 
 
 def check(args: argparse.Namespace) -> list[Any] | None:
@@ -170,8 +199,9 @@ def run(args: argparse.Namespace) -> int:
                         print(f"servo-rt ctl: {ev['dropped']} samples dropped", file=sys.stderr)
                 return 0
             if cmd in ("move", "append"):
-                result = c.request(cmd, axis=args.axis, waypoints=waypoints,
-                                   **_move_options(args))
+                joints = _joints(args)
+                where = {"joints": joints} if joints else {"axis": args.axis}
+                result = c.request(cmd, waypoints=waypoints, **where, **_move_options(args))
             elif cmd == "status":
                 result = c.status()
                 if not args.json:
@@ -208,7 +238,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         c.add_argument("waypoint", nargs="*", help="q:T or q,v,a,j,T (rad, rad/s, rad/s^2, "
                                                    "rad/s^3, s); empty = unknown")
         c.add_argument("--file", help="JSON list of waypoints ({q, v, a, j, T} or lists)")
-        c.add_argument("--axis", help="axis name (default: the first)")
+        c.add_argument("--axis", help="axis name (default: the only one)")
+        c.add_argument("--joints", metavar="J1,J2,...",
+                       help="a joint-space move of these joints: each waypoint is "
+                            "q1,q2,...:T (rad per joint, axis side; one duration in s), all "
+                            "joints start and arrive together")
         c.add_argument("--no-ff", dest="feedforward", action="store_false", default=None,
                        help="PID only for these waypoints (fourth-order feed-forward off)")
         c.add_argument("--more", action="store_true",

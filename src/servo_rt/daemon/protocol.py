@@ -208,9 +208,10 @@ def parse_request(doc: Any, limits_of: Mapping[str, Limits] | None = None,
             raise ProtocolError(E_AXIS, f"axis: no axis {axis!r} (axes: "
                                         f"{', '.join(limits_of)})", req_id)
         if axis is None and limits_of is not None and len(limits_of) > 1 and cmd in (
-                "move", "append"):
-            raise ProtocolError(E_REQUEST, f"{cmd}: axis: required with several axes "
-                                           f"({', '.join(limits_of)})", req_id)
+                "move", "append") and "joints" not in doc:
+            raise ProtocolError(E_REQUEST, f"{cmd}: axis (one joint) or joints: required "
+                                           f"with several axes ({', '.join(limits_of)})",
+                                req_id)
 
     waypoints: tuple[Waypoint, ...] = ()
     joints: dict[str, tuple[Waypoint, ...]] | None = None
