@@ -23,6 +23,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
                    "virtual, ...); default: python-can config, else socketcan")
     p.add_argument("--channel", help="python-can channel (vcan0, 239.74.163.2, ...)")
     p.add_argument("--bitrate", type=int, help="bit/s (hardware interfaces)")
+    p.add_argument("--port", type=int, help="UDP port of udp_multicast (default python-can's "
+                   "43113); buses on one machine need a port each: a udp_multicast socket "
+                   "receives every group joined on its port")
     p.add_argument("--node-id", type=int, help="CANopen node-ID 1..127 of a one-node file "
                    "(default 1; a [[nodes]] file gives each node its own)")
     p.add_argument("--config", help="plant.toml with [drive] and [plant] tables, or [[nodes]] "
@@ -67,7 +70,13 @@ def run(args: argparse.Namespace) -> int:
     if args.interface is not None and args.interface not in can.VALID_INTERFACES:
         raise InputError(f"--interface: {args.interface!r} is not a python-can interface"
                          f"{did_you_mean(args.interface, can.VALID_INTERFACES)}")
-    bus_cfg = BusConfig(args.interface, args.channel, args.bitrate)
+    options = {}
+    if args.port is not None:
+        int_range("--port", args.port, 1, 65535)
+        if args.interface != "udp_multicast":
+            raise InputError("--port: only for --interface udp_multicast")
+        options["port"] = args.port
+    bus_cfg = BusConfig(args.interface, args.channel, args.bitrate, options)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING)
     bus = open_bus(bus_cfg)
     return serve_nodes(bus, nodes, args.log, cycle=args.cycle, rt_priority=args.rt_priority)

@@ -361,12 +361,14 @@ class Daemon:
         populates its whole stack first)."""
         lp = self.cfg.loop
         self._dma = CpuDmaLatency(0) if lp.rt_priority else None
+        from canopen.sdo.exceptions import SdoError
+
         from servo_rt.canopen.master import MasterError
 
         for al in self.links:                 # one after the other: one receiver per bus
             try:
                 scaling = al.link.boot(boot_timeout)
-            except (MasterError, TimeoutError) as exc:
+            except (MasterError, TimeoutError, SdoError) as exc:
                 b = self.cfg.bus_of(al.joint.cfg)
                 raise InputError(f"drive {al.joint.cfg.node_id} ({al.joint.name}) on "
                                  f"{b.interface}:{b.channel}: {exc}") from None
