@@ -168,10 +168,12 @@ def test_can_matches_the_offline_simulator(lockstep: dict[str, Any]) -> None:
     k_last = int(win[-1])
     assert win[0] < k_first and np.all(np.diff(win) == 1)
     sel = np.arange(k_first, k_last + 1)
-    stale = int(np.count_nonzero(rec["fresh"][sel] == 0))
+    stale_k = sel[rec["fresh"][sel] == 0]
+    stale = len(stale_k)
     if stale:
         pytest.skip(f"{stale} of {len(sel)} ticks of the move had no fresh TPDO (VM stall "
-                    f"longer than tpdo_wait): not in lockstep, nothing to compare")
+                    f"longer than tpdo_wait; ticks {list(stale_k[:5] - k_move)} after the "
+                    f"move's start, of {k_last - k_move}): not in lockstep, nothing to compare")
     # the transport itself: RPDO_k applied at SYNC_k (drive row k) after per mille rounding;
     # TPDO of SYNC_{k-1} read at tick k
     permille = np.round(rec["tau"][sel] * 1000.0 / 0.318)
