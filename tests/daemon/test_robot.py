@@ -26,12 +26,14 @@ from servo_rt.drive.process import make_plant
 from ..virtual_drive import VirtualDrive
 
 PLANT_TOML = example_config_path().with_name("plant-sim.toml")
-PERIOD = 0.001      # two axes on a bus fit 1 ms at 1 Mbit/s, not 0.5 ms (servo_rt.bus.plan)
-# the example's 20 Hz gains are for 0.5 ms; here 1 ms, and the Python transport and three
-# drives in this process add late answers under load: a rigid-body pole placement at 4 Hz,
-# zeta 0.7, on J = J1 + J2 (motor side, kg*m^2), and a following-error limit of 10 rad
+# Two axes on a bus fit 1 ms at 1 Mbit/s, not 0.5 ms (servo_rt.bus.plan). Everything here is
+# Python but the servo thread (three drives, two transports), on a loaded 2-core machine: 2 ms,
+# and gains for it with one period of transport delay and the late answers of the Python
+# drives: a rigid-body pole placement at 3 Hz, zeta 0.7, on J = J1 + J2 (motor side, kg*m^2);
+# a following-error limit of 10 rad
+PERIOD = 0.002
 _J = 9.21e-6 + 2.56921875e-5
-_W = 2 * math.pi * 4.0
+_W = 2 * math.pi * 3.0
 
 
 class Robot:
@@ -57,7 +59,7 @@ class Robot:
                   replace(ax, name="j3", node_id=1, bus="B")),
             loop=replace(cfg.loop, rt_priority=0, mlockall=False, period_s=PERIOD,
                          exchange="python", overrun="skip", overrun_fault_after=0,
-                         feedback_timeout_ticks=100),
+                         feedback_timeout_ticks=50),
             control=replace(cfg.control, socket=str(tmp_path / "ctl.sock")),
             telemetry=replace(cfg.telemetry, file=""))
         self.buses = {"A": a1.client_bus(), "B": b1.client_bus()}
@@ -133,7 +135,7 @@ def test_a_fault_on_one_joint_stops_the_robot_in_the_same_cycle(robot: Robot) ->
     st = robot.wait(("FAULT",))
     assert st["state"] == "FAULT", st
     assert st["fault"]["reason"] == "feedback-lost"
-    assert st["fault"]["detail"].startswith("joint j3: no TPDO for 100 ticks")
+    assert st["fault"]["detail"].startswith("joint j3: no TPDO for 50 ticks")
     servo = d.servo
     assert servo is not None
     a = [servo.axis_status(j.index) for j in d.joints]
