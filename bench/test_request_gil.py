@@ -68,12 +68,13 @@ def test_no_long_gil_hold_in_a_large_request(report) -> None:  # type: ignore[no
         d = Daemon(cfg, bus)
         n = MAX_WAYPOINTS
         wps = [Waypoint(2.0 * (1 - math.cos(math.pi * i / n)), T=0.003) for i in range(1, n + 1)]
-        table = d.motion._plan(None, (0.0, 0.0, 0.0, 0.0), 0.0, wps, MoveOptions())
+        joint = d.joints[0]
+        table = d.motion._plan(joint, None, (0.0, 0.0, 0.0, 0.0), 0.0, wps, MoveOptions()).table
 
         def whole_path() -> None:       # the check as one evaluation (before 2026-12-15)
             table.evaluate(np.linspace(table.t_start, table.t_end, 40 * len(table) + 1), 3)
 
-        blocked = _longest_c_call(lambda: d.motion._check_path(table, wps))
+        blocked = _longest_c_call(lambda: d.motion._check_path(table, wps, joint.limits))
         whole = _longest_c_call(whole_path)
         line = request_line("move", 1, waypoints=[{"q": 123.456789012345, "T": 0.0123456789}
                                                   for _ in range(n)])

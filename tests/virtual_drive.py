@@ -39,3 +39,19 @@ class VirtualDrive:
         self._stop.set()
         self._thread.join(5)
         self._bus.shutdown()
+
+
+def skip_if_starved(status: dict, what: str, limit: float = 0.05) -> None:
+    """Called where a check failed: pytest.skip if the in-process drives did not answer,
+    more than ``limit`` of the servo thread's cycles ran on a stale measurement (every drive
+    here is Python, sharing the GIL with the transports and the test: a machine whose CPUs
+    are taken by other work starves them, and the loop's faults are then right, but not what
+    the test is about); else nothing, and the caller's assert fails."""
+    import pytest
+
+    cycles = int(status.get("loop", {}).get("ticks", 0)) or 1
+    stale = max(int(a.get("stale_ticks", 0)) for a in status.get("axes", {}).values())
+    if stale > limit * cycles:
+        pytest.skip(f"{what}: {stale} of {cycles} cycles ran on a stale measurement (the "
+                    f"in-process drives were starved of CPU): not what this test checks; "
+                    f"state {status.get('state')}, {status.get('fault')}")

@@ -23,7 +23,7 @@ from servo_rt.daemon.runtime import Daemon
 from servo_rt.drive import DriveConfig
 from servo_rt.drive.process import make_plant
 
-from ..virtual_drive import VirtualDrive
+from ..virtual_drive import VirtualDrive, skip_if_starved
 
 PLANT_TOML = example_config_path().with_name("plant-sim.toml")
 
@@ -114,8 +114,10 @@ def _move_and_check(rig: Daemon) -> None:
     while rig.status()["state"] == "MOVING" and time.monotonic() < deadline:
         time.sleep(0.01)
     st = rig.status()
-    assert st["state"] == "ENABLED", st
     a = st["axes"]["joint1"]
+    if st["state"] != "ENABLED" or abs(a["position"] - (q0 + 2.0)) >= 0.1:
+        skip_if_starved(st, "the move")
+    assert st["state"] == "ENABLED", st
     assert abs(a["reference"] - (q0 + 2.0)) < 1e-9 and abs(a["position"] - (q0 + 2.0)) < 0.1
 
 

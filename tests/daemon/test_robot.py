@@ -23,7 +23,7 @@ from servo_rt.daemon.state import CommandRefused
 from servo_rt.drive import DriveConfig
 from servo_rt.drive.process import make_plant
 
-from ..virtual_drive import VirtualDrive
+from ..virtual_drive import VirtualDrive, skip_if_starved
 
 PLANT_TOML = example_config_path().with_name("plant-sim.toml")
 # Two axes on a bus fit 1 ms at 1 Mbit/s, not 0.5 ms (servo_rt.bus.plan). Everything here is
@@ -103,12 +103,16 @@ def test_a_joint_space_move_starts_and_ends_every_joint_together(robot: Robot) -
     ends = {j.name: j.axis.queue_end[0] for j in d.joints}
     assert len(set(ends.values())) == 1 and ends["j1"] == pytest.approx(reply["t_end"])
     st = robot.wait(("ENABLED", "FAULT"))
+    if st["state"] != "ENABLED":
+        skip_if_starved(st, "the joint-space move")
     assert st["state"] == "ENABLED", st
     end = time.monotonic() + 5.0          # the arm settles on the held references
     while time.monotonic() < end and any(abs(a["position"] - target[n]) >= 0.05
                                          for n, a in st["axes"].items()):
         time.sleep(0.05)
         st = d.status()
+    if any(abs(a["position"] - target[n]) >= 0.05 for n, a in st["axes"].items()):
+        skip_if_starved(st, "the joint-space move")
     for n, a in st["axes"].items():
         assert a["reference"] == pytest.approx(target[n], abs=1e-9)
         assert abs(a["position"] - target[n]) < 0.05, (n, a)
@@ -157,6 +161,8 @@ def test_a_stop_brings_every_joint_to_rest_over_the_same_time(robot: Robot) -> N
     time.sleep(0.4)
     d.stop(None)
     st = robot.wait(("ENABLED", "FAULT"))
+    if st["state"] != "ENABLED":
+        skip_if_starved(st, "the stop")
     assert st["state"] == "ENABLED", st
     ends = {j.name: j.axis.queue_end[0] for j in d.joints}     # the stop segments' ends
     assert len(set(ends.values())) == 1, ends

@@ -313,25 +313,35 @@ def test_the_c_thread_keeps_ticking_while_python_holds_the_gil() -> None:
         while not servo.running and time.monotonic() < t_end:
             time.sleep(0.001)
         time.sleep(0.02)
-        before = servo.status()
-        old = sys.getswitchinterval()
-        sys.setswitchinterval(1.0)
-        try:
+
+        def window(hold: bool) -> tuple[int, float]:
+            """Cycles of the servo thread in 100 ms, Python holding the GIL or sleeping."""
+            before = servo.status()
             t0 = time.perf_counter()
-            x = 0
-            while time.perf_counter() - t0 < 0.1:   # holds the GIL: no C call releases it
-                x += 1
-            held = time.perf_counter() - t0
-        finally:
-            sys.setswitchinterval(old)
-        after = servo.status()
-        cycles = after.cycles - before.cycles
-        expected = held / 0.0005
-        print(f"\nGIL held {held * 1e3:.1f} ms: {cycles} cycles of {expected:.0f} expected, "
-              f"SYNC-out p99 {servo.latency('sync').p99_us:.0f} us")
-        # the C thread needs no GIL: it cycled through the hold (a loaded VM may drop some)
-        assert cycles >= 0.5 * expected
-        assert after.index - before.index >= cycles
+            if hold:
+                old = sys.getswitchinterval()
+                sys.setswitchinterval(1.0)
+                try:
+                    x = 0
+                    while time.perf_counter() - t0 < 0.1:   # no C call releases the GIL
+                        x += 1
+                finally:
+                    sys.setswitchinterval(old)
+            else:
+                time.sleep(0.1)                             # the GIL released
+            dt = time.perf_counter() - t0
+            after = servo.status()
+            assert after.index - before.index >= after.cycles - before.cycles
+            return int(after.cycles - before.cycles), dt
+
+        free, dt_free = window(False)
+        held, dt_held = window(True)
+        print(f"\nGIL held {dt_held * 1e3:.1f} ms: {held} cycles ({held / dt_held:.0f}/s), "
+              f"GIL free: {free / dt_free:.0f}/s; SYNC-out p99 "
+              f"{servo.latency('sync').p99_us:.0f} us")
+        # the C thread needs no GIL: it cycles as fast with the GIL held as without (side by
+        # side in one run, so a loaded machine slows both windows alike)
+        assert held > 0 and held / dt_held >= 0.5 * free / dt_free
     finally:
         servo.stop()
     st = servo.status()
