@@ -13,6 +13,7 @@
 #include <linux/can.h>
 
 #include "canlink.h"
+#include "rtthread.h"
 
 #define NS_PER_S 1000000000LL
 #define UDP_RX_BUF 512
@@ -859,56 +860,12 @@ static void *service_thread(void *arg)
     return NULL;
 }
 
-/* A service thread running fn(arg) (SCHED_FIFO at priority 1..99 if > 0: refused ->
- * *rt_errno set and the thread runs SCHED_OTHER); its pthread_t into *thread. */
-static int start_thread(void *(*fn)(void *), void *arg, int32_t priority, int32_t *rt_errno,
-                        uint64_t *thread)
-{
-    *rt_errno = 0;
-    pthread_attr_t attr;
-    if (pthread_attr_init(&attr) != 0) return SRT_E_SYS;
-    int err = EPERM;
-    pthread_t th;
-    if (priority > 0) {
-        struct sched_param sp = {.sched_priority = priority};
-        pthread_attr_setinheritsched(&attr, PTHREAD_EXPLICIT_SCHED);
-        pthread_attr_setschedpolicy(&attr, SCHED_FIFO);
-        pthread_attr_setschedparam(&attr, &sp);
-        err = pthread_create(&th, &attr, fn, arg);
-        if (err != 0) *rt_errno = err;       /* refused: run without, say so */
-    }
-    if (priority == 0 || err != 0) {
-        pthread_attr_destroy(&attr);
-        pthread_attr_init(&attr);
-        err = pthread_create(&th, &attr, fn, arg);
-    }
-    pthread_attr_destroy(&attr);
-    if (err != 0) {
-        errno = err;
-        return SRT_E_SYS;
-    }
-    memcpy(thread, &th, sizeof th);
-    return SRT_OK;
-}
-
-static int join_thread(const uint64_t *thread)
-{
-    pthread_t th;
-    memcpy(&th, thread, sizeof th);
-    const int err = pthread_join(th, NULL);
-    if (err != 0) {
-        errno = err;
-        return SRT_E_SYS;
-    }
-    return SRT_OK;
-}
-
 int srt_dc_start(srt_drivecycle *dc, int32_t priority)
 {
     if (!dc || priority < 0 || priority > 99) return SRT_E_ARG;
     if (dc->running || dc->in_group) return SRT_E_STATE;
     __atomic_store_n(&dc->stop, 0, __ATOMIC_RELEASE);
-    const int rc = start_thread(service_thread, dc, priority, &dc->rt_errno, dc->thread);
+    const int rc = srt_rt_thread_start(service_thread, dc, priority, 0, &dc->rt_errno, dc->thread);
     if (rc != SRT_OK) return rc;
     dc->running = 1;
     return SRT_OK;
@@ -919,7 +876,7 @@ int srt_dc_stop(srt_drivecycle *dc)
     if (!dc) return SRT_E_ARG;
     if (!dc->running) return SRT_OK;
     __atomic_store_n(&dc->stop, 1, __ATOMIC_RELEASE);
-    const int rc = join_thread(dc->thread);
+    const int rc = srt_rt_thread_join(dc->thread);
     dc->running = 0;
     return rc;
 }
@@ -1038,7 +995,7 @@ int srt_dcg_start(srt_dc_group *g, int32_t priority)
     if (!g || priority < 0 || priority > 99 || g->n == 0) return SRT_E_ARG;
     if (g->running) return SRT_E_STATE;
     __atomic_store_n(&g->stop, 0, __ATOMIC_RELEASE);
-    const int rc = start_thread(group_thread, g, priority, &g->rt_errno, g->thread);
+    const int rc = srt_rt_thread_start(group_thread, g, priority, 0, &g->rt_errno, g->thread);
     if (rc != SRT_OK) return rc;
     g->running = 1;
     return SRT_OK;
@@ -1049,7 +1006,7 @@ int srt_dcg_stop(srt_dc_group *g)
     if (!g) return SRT_E_ARG;
     if (!g->running) return SRT_OK;
     __atomic_store_n(&g->stop, 1, __ATOMIC_RELEASE);
-    const int rc = join_thread(g->thread);
+    const int rc = srt_rt_thread_join(g->thread);
     g->running = 0;
     return rc;
 }

@@ -8,6 +8,7 @@
 #include <time.h>
 
 #include "servo_rt.h"
+#include "rtthread.h"
 
 #define NS_PER_S 1000000000LL
 #define PREFAULT_MAX 262144
@@ -278,5 +279,50 @@ int srt_rt_get_sched(int32_t *policy, int32_t *priority)
     if (rc != 0) { errno = rc; return SRT_E_SYS; }
     *policy = pol;
     *priority = sp.sched_priority;
+    return SRT_OK;
+}
+
+_Static_assert(sizeof(pthread_t) <= sizeof(uint64_t), "a pthread_t fits a uint64_t");
+
+int srt_rt_thread_start(void *(*fn)(void *), void *arg, int32_t priority, size_t stack_bytes,
+                        int32_t *fifo_errno, uint64_t *thread)
+{
+    *fifo_errno = 0;
+    pthread_attr_t attr;
+    if (pthread_attr_init(&attr) != 0) return SRT_E_SYS;
+    if (stack_bytes) pthread_attr_setstacksize(&attr, stack_bytes);
+    pthread_t th;
+    int err = EPERM;
+    if (priority > 0) {
+        struct sched_param sp = {.sched_priority = priority};
+        pthread_attr_setinheritsched(&attr, PTHREAD_EXPLICIT_SCHED);
+        pthread_attr_setschedpolicy(&attr, SCHED_FIFO);
+        pthread_attr_setschedparam(&attr, &sp);
+        err = pthread_create(&th, &attr, fn, arg);
+        if (err != 0) *fifo_errno = err;      /* refused: run without, and say so */
+    }
+    if (priority == 0 || err != 0) {
+        pthread_attr_setinheritsched(&attr, PTHREAD_INHERIT_SCHED);
+        err = pthread_create(&th, &attr, fn, arg);
+    }
+    pthread_attr_destroy(&attr);
+    if (err != 0) {
+        errno = err;
+        return SRT_E_SYS;
+    }
+    *thread = 0;
+    memcpy(thread, &th, sizeof th);
+    return SRT_OK;
+}
+
+int srt_rt_thread_join(const uint64_t *thread)
+{
+    pthread_t th;
+    memcpy(&th, thread, sizeof th);
+    const int err = pthread_join(th, NULL);
+    if (err != 0) {
+        errno = err;
+        return SRT_E_SYS;
+    }
     return SRT_OK;
 }

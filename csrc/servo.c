@@ -9,11 +9,11 @@
 #include <time.h>
 
 #include "canlink.h"
+#include "rtthread.h"
 
 #define NS_PER_S 1000000000LL
 #define SYNC_COB 0x080u
 
-_Static_assert(sizeof(pthread_t) <= 8, "srt_servo.thread holds a pthread_t");
 
 static inline uint32_t ld_acq(const uint32_t *p) { return __atomic_load_n(p, __ATOMIC_ACQUIRE); }
 static inline void st_rel(uint32_t *p, uint32_t v) { __atomic_store_n(p, v, __ATOMIC_RELEASE); }
@@ -641,28 +641,12 @@ int srt_servo_start(srt_servo *S)
 {
     if (!S) return SRT_E_ARG;
     if (S->started) return SRT_E_STATE;
-    pthread_attr_t attr;
-    pthread_attr_init(&attr);
-    pthread_attr_setstacksize(&attr, 1u << 20);   /* > srt_rt_prefault_stack's 256 KiB buffer */
-    if (S->rt_priority > 0) {
-        struct sched_param sp = {.sched_priority = S->rt_priority};
-        pthread_attr_setinheritsched(&attr, PTHREAD_EXPLICIT_SCHED);
-        pthread_attr_setschedpolicy(&attr, SCHED_FIFO);
-        pthread_attr_setschedparam(&attr, &sp);
-    }
-    pthread_t th;
-    int rc = pthread_create(&th, &attr, servo_main, S);
-    if (rc == EPERM && S->rt_priority > 0) {
-        S->rt_warn |= SRT_SV_WARN_FIFO;
-        pthread_attr_setinheritsched(&attr, PTHREAD_INHERIT_SCHED);
-        rc = pthread_create(&th, &attr, servo_main, S);
-    }
-    pthread_attr_destroy(&attr);
-    if (rc != 0) {
-        errno = rc;
-        return SRT_E_SYS;
-    }
-    memcpy(S->thread, &th, sizeof th);
+    int32_t refused = 0;
+    /* the stack: more than srt_rt_prefault_stack's 256 KiB buffer */
+    const int rc = srt_rt_thread_start(servo_main, S, S->rt_priority, 1u << 20, &refused,
+                                       &S->thread);
+    if (refused) S->rt_warn |= SRT_SV_WARN_FIFO;
+    if (rc != SRT_OK) return rc;
     S->started = 1;
     return SRT_OK;
 }
@@ -672,9 +656,7 @@ int srt_servo_stop(srt_servo *S)
     if (!S) return SRT_E_ARG;
     if (S->started != 1) return SRT_OK;
     __atomic_store_n(&S->stop_flag, 1, __ATOMIC_RELEASE);
-    pthread_t th;
-    memcpy(&th, S->thread, sizeof th);
-    pthread_join(th, NULL);
+    srt_rt_thread_join(&S->thread);
     S->started = 2;
     return SRT_OK;
 }

@@ -238,7 +238,7 @@ typedef struct srt_servo {
     int32_t thread_errno;
     int64_t *buf_sync;      /* optional per-tick SYNC-out samples (ns after the deadline) */
     uint64_t buf_cap;
-    uint8_t thread[8];      /* pthread_t */
+    uint64_t thread;        /* pthread_t */
 } srt_servo;
 
 /* Zero *S; period_s > 0; policy SRT_OVERRUN_SKIP or _CATCHUP. */
