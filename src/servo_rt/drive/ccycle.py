@@ -409,25 +409,9 @@ class CSimulatedDrive(SimulatedDrive):
         self.cyc.command(lib.SRT_DC_C_NMT, i=int(self.nmt))
         return out
 
-    def _on_nmt(self, data: bytes, now: float) -> list[Frame]:
-        """The C side applied start/stop/pre-operational itself (and any fault); here the
-        resets, and the mirror of the NMT state for SDO and heartbeat."""
-        try:
-            cmd, target = f.decode_nmt(bytes(data))
-        except f.FrameError:
-            self.stats.frames_dropped += 1
-            return []
-        if target not in (0, self.node_id):
-            return []
-        if cmd == f.NmtCommand.RESET_NODE:
-            return self.boot(now)
-        if cmd == f.NmtCommand.RESET_COMMUNICATION:
-            return self._reset_communication(now)
-        self.nmt = {
-            f.NmtCommand.START: f.NmtState.OPERATIONAL,
-            f.NmtCommand.STOP: f.NmtState.STOPPED,
-            f.NmtCommand.ENTER_PRE_OPERATIONAL: f.NmtState.PRE_OPERATIONAL,
-        }[cmd]
+    def _nmt_changed(self, before: f.NmtState) -> list[Frame]:
+        """The C side applied start/stop/pre-operational itself (and any fault); here only
+        the mirror of the NMT state for SDO and heartbeat."""
         return []
 
     def handle(self, can_id: int, data: bytes, now: float) -> list[Frame]:

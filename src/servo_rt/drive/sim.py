@@ -283,6 +283,11 @@ class SimulatedDrive:
             f.NmtCommand.STOP: f.NmtState.STOPPED,
             f.NmtCommand.ENTER_PRE_OPERATIONAL: f.NmtState.PRE_OPERATIONAL,
         }[cmd]
+        return self._nmt_changed(before)
+
+    def _nmt_changed(self, before: f.NmtState) -> list[Frame]:
+        """The cyclic side of an NMT state change: leaving Operational with torque on is a
+        fault; entering it restarts the RPDO and SYNC watchdogs."""
         if before == f.NmtState.OPERATIONAL and self.nmt != before and self._torque_on:
             self._fault(f.EMCY_COMMUNICATION, "left NMT operational with the drive enabled")
         if self.nmt == f.NmtState.OPERATIONAL and before != self.nmt:
