@@ -47,13 +47,15 @@ STATE_NAMES = ("IDLE", "ENABLED", "MOVING", "STOPPING", "FAULT")  # servo_rt.dae
 
 
 # ------------------------------------------------------------------------------ configuration
-def _toml_value(v: Any) -> str:
+def toml_value(v: Any) -> str:
     if isinstance(v, bool):
         return "true" if v else "false"
     if isinstance(v, (int, float)):
         return repr(v)
     if isinstance(v, str):
         return json.dumps(v)
+    if isinstance(v, list):
+        return "[" + ", ".join(toml_value(x) for x in v) + "]"
     raise TypeError(f"no TOML for {v!r}")
 
 
@@ -72,7 +74,7 @@ def axis_config(overrides: Mapping[str, Mapping[str, Any]], base: Path = EXAMPLE
         m = re.match(r"^(\s*)([A-Za-z0-9_]+)(\s*=\s*)(.*)$", ln)
         if m and (section, m.group(2)) in todo:
             lines[i] = f"{m.group(1)}{m.group(2)}{m.group(3)}" \
-                       f"{_toml_value(todo.pop((section, m.group(2))))}"
+                       f"{toml_value(todo.pop((section, m.group(2))))}"
     if todo:
         raise KeyError(f"not in {base.name}: {sorted(todo)}")
     return "\n".join(lines) + "\n"

@@ -20,7 +20,7 @@ from typing import Any
 import pytest
 from netns import NetNamespace, netns_available
 
-from .daemon_helpers import EXAMPLE, PLANT_CFG, SERVO_RT, wait_for
+from .daemon_helpers import EXAMPLE, PLANT_CFG, SERVO_RT, toml_value, wait_for
 
 _ok, _why = netns_available()
 pytestmark = [pytest.mark.netns, pytest.mark.skipif(not _ok, reason=_why)]
@@ -38,17 +38,6 @@ _W = 2 * math.pi * 8.0
 
 def _toml(doc: dict[str, Any]) -> str:
     """TOML of a configuration document (tables, arrays of tables, scalars, inline arrays)."""
-    def val(v: Any) -> str:
-        if isinstance(v, bool):
-            return "true" if v else "false"
-        if isinstance(v, (int, float)):
-            return repr(v)
-        if isinstance(v, str):
-            return json.dumps(v)
-        if isinstance(v, list):
-            return "[" + ", ".join(val(x) for x in v) + "]"
-        raise TypeError(v)
-
     out: list[str] = []
 
     def table(prefix: str, t: dict[str, Any], array: bool = False) -> None:
@@ -58,7 +47,7 @@ def _toml(doc: dict[str, Any]) -> str:
             if isinstance(v, dict):
                 subs.append((k, v))
             else:
-                out.append(f"{k} = {val(v)}")
+                out.append(f"{k} = {toml_value(v)}")
         for k, v in subs:
             table(f"{prefix}.{k}", v)
 
@@ -69,7 +58,7 @@ def _toml(doc: dict[str, Any]) -> str:
         elif isinstance(v, dict):
             table(k, v)
         else:
-            out.insert(0, f"{k} = {val(v)}")
+            out.insert(0, f"{k} = {toml_value(v)}")
     return "\n".join(out) + "\n"
 
 
