@@ -226,7 +226,8 @@ def test_cli_tune_writes_report_and_updates_a_config(tmp_path: Path, capsys) -> 
 
 @pytest.mark.parametrize("body, match", [
     ("[plant]\nmodel = \"two_mass\"\n", "hd_arm"),
-    ("[plant]\nmodel = \"hd_arm\"\n[tune]\nwindow = 3\n", "unknown key 'window'"),
+    ("[plant]\nmodel = \"hd_arm\"\n[tune]\nwindow = 3\n",
+     "tune.window: unknown key; did you mean 'window_rad'?"),
     ("[plant]\nmodel = \"hd_arm\"\n[tune]\ntorque_nm = -1\n", "tune.torque_nm"),
     ("[plant]\nmodel = \"hd_arm\"\n[tune]\nwindow_rad = 10.0\n", "window"),
 ])

@@ -113,11 +113,7 @@ def friction_from_table(table: dict[str, Any], where: str) -> FrictionFF:
     names = [f.name for f in fields(FrictionFF)]
     for key in table:
         if key not in names:
-            import difflib
-
-            close = difflib.get_close_matches(key, names, n=1)
-            hint = f"; did you mean {close[0]!r}?" if close else ""
-            raise InputError(f"{where} [friction]: unknown key {key!r}{hint}")
+            raise unknown_key(where, f"friction.{key}", names)
     try:
         return FrictionFF(**table)
     except InputError as exc:

@@ -6,12 +6,12 @@ position the axis holds when the procedure starts (the working position).
 """
 from __future__ import annotations
 
-import difflib
 import math
 from dataclasses import dataclass, field, fields
 from typing import Any
 
 from servo_rt.errors import InputError
+from servo_rt.inputs import unknown_key
 
 
 def _f(default: float, unit: str, doc: str, rule: str = ">0") -> Any:
@@ -125,9 +125,7 @@ class TuneConfig:
         names = [f.name for f in fields(cls)]
         for key in table:
             if key not in names:
-                close = difflib.get_close_matches(key, names, n=1)
-                hint = f"; did you mean {close[0]!r}?" if close else ""
-                raise InputError(f"{where} [tune]: unknown key {key!r}{hint}")
+                raise unknown_key(where, f"tune.{key}", names)
         try:
             return cls(**table)
         except InputError as exc:
