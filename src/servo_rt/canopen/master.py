@@ -205,10 +205,6 @@ class CyclicExchange:
     def sync_index(self, index: int) -> None:
         self._sync_i = index % len(self._syncs)
 
-    def cycle_sent_elsewhere(self) -> None:
-        """Count a cycle whose RPDO and SYNC other code sent on this bus (the C servo thread)."""
-        self._k += 1
-
     def sync(self) -> None:
         """Send the next SYNC (with its counter) without reading anything first."""
         msg = self._syncs[self._sync_i]

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass
 
 import can
 
@@ -23,10 +22,7 @@ from servo_rt.cia402 import objects as o
 from servo_rt.cia402.drive_control import AxisSetup, Cia402Axis
 from servo_rt.cia402.statemachine import (
     CONTROLWORD,
-    SW,
     Command,
-    State,
-    state_from_statusword,
 )
 from servo_rt.cia402.units import Scaling
 from servo_rt.daemon.config import AxisSection, DaemonConfig
@@ -36,17 +32,6 @@ from servo_rt.errors import InputError
 log = logging.getLogger("servo_rt.daemon")
 
 CW_SHUTDOWN = CONTROLWORD[Command.SHUTDOWN]     # -> ready to switch on: no torque
-
-
-@dataclass
-class Sample:
-    """What one tick read from the drive (axis side units)."""
-
-    fresh: bool = False         # position arrived in this cycle
-    position: float = 0.0       # rad
-    statusword: int = 0
-    link_acc: float = float("nan")   # m/s^2, tip accelerometer (TPDO3, manufacturer object)
-    link_q: float = float("nan")     # rad, link side
 
 
 class DriveLink:
@@ -69,7 +54,6 @@ class DriveLink:
         self.cia = Cia402Axis(self.master, self.setup)
         self.scaling: Scaling | None = None
         self.cx: CyclicExchange | None = None
-        self.sample = Sample()
         self._emcy: list[str] = []
         self.master.emcy.on_emcy = self._on_emcy
 
@@ -116,25 +100,6 @@ class DriveLink:
         if ax.rated_torque_nm and abs(ax.rated_torque_nm - s.rated_torque) > 1e-6:
             raise InputError(f"{src}: axes[{ax.name}].rated_torque_nm = {ax.rated_torque_nm:g} "
                              f"N*m, but the drive reports {s.rated_torque:g} N*m (0x6076)")
-
-    # ---- unit conversion (the one place besides Scaling) ---------------------------------------
-    def position_rad(self, counts: int) -> float:
-        assert self.scaling is not None
-        motor = self.scaling.counts_to_motor_rad(counts)
-        return motor if self.axis.side == "motor" else motor / self.scaling.gear_ratio
-
-    def torque_permille(self, tau_axis: float) -> int:
-        assert self.scaling is not None
-        if self.axis.side == "motor":
-            return self.scaling.torque_to_permille(tau_axis)
-        return self.scaling.link_torque_to_permille(tau_axis)
-
-    # ---- state the servo thread reports (statusword from its status block) -------------------
-    def drive_state(self) -> State | None:
-        return state_from_statusword(self.sample.statusword)
-
-    def drive_fault(self) -> bool:
-        return bool(self.sample.statusword & SW.FAULT)
 
     def _on_emcy(self, ev) -> None:
         if ev.emcy.error_code:  # 0x0000 is "error reset / no error"

@@ -266,11 +266,6 @@ class Daemon:
         """The status block as state-machine events (a copy taken after the last command the
         control thread posted, and after its last push)."""
         m = self.motion
-        for al in self.links:
-            a = st.ax[al.joint.index]
-            al.link.sample.statusword = int(a.statusword)
-            al.link.sample.fresh = bool(a.fresh)
-            al.link.sample.position = float(a.meas)
         if int(st.cmd_gen) < m.min_gen:
             return
         with self.lock:
