@@ -60,3 +60,21 @@ def test_heartbeat_consumer_timeout_and_bootup() -> None:
     assert not hb.nodes[1].lost
     hb.on_frame(1, b"\x05\x00", 0.3)
     assert hb.dropped == 1
+
+
+def test_a_heartbeat_watch_restarted_counts_its_timeout_from_then() -> None:
+    """After a gap in which nobody read the bus (boot -> servo thread), the timeout counts
+    from the restart, not from the last sighting; a node already lost stays lost."""
+    from servo_rt.canopen import frames as fr
+    from servo_rt.canopen.consumers import HeartbeatConsumer
+
+    hb = HeartbeatConsumer(timeout=0.3)
+    hb.watch(1)
+    hb.watch(2)
+    hb.on_frame(1, fr.encode_heartbeat(fr.NmtState.OPERATIONAL), 0.0)
+    hb.on_frame(2, fr.encode_heartbeat(fr.NmtState.OPERATIONAL), 0.0)
+    assert hb.check(0.5) == [1, 2]                     # without the restart: both lost
+    hb = HeartbeatConsumer(timeout=0.3)
+    hb.on_frame(1, fr.encode_heartbeat(fr.NmtState.OPERATIONAL), 0.0)
+    hb.restart(1.0)
+    assert hb.check(1.2) == [] and hb.check(1.4) == [1]

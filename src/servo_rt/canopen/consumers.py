@@ -41,6 +41,13 @@ class HeartbeatConsumer:
             if self.on_bootup is not None:
                 self.on_bootup(node_id)
 
+    def restart(self, now: float) -> None:
+        """Frames reach the consumer again after a gap in which nobody read the bus (the
+        hand-over from the boot to the cyclic exchange): the timeout counts from ``now``."""
+        for n in self.nodes.values():
+            if not n.lost:
+                n.last_seen = now
+
     def check(self, now: float) -> list[int]:
         """Nodes newly lost since the last check (a watched node that was never seen is
         lost once ``timeout`` passed since the first check)."""

@@ -21,7 +21,6 @@ Threads (docs/threads.md has the whole picture):
 from __future__ import annotations
 
 import logging
-import math
 import signal
 import sys
 import threading
@@ -89,6 +88,7 @@ class Daemon:
         self.joints = [joint_of(ax, self.period) for ax in cfg.axes]
         self.links = [AxisLink(j, DriveLink(self.buses[cfg.bus_of(j.cfg).name], cfg, j.cfg),
                                cfg.bus_of(j.cfg).name) for j in self.joints]
+        self._route = {(al.bus, al.joint.cfg.node_id): al.link for al in self.links}
         self.sm = StateMachine()
         self.lock = threading.RLock()          # state-machine transitions: commands and events
         self.motion = MotionControl(cfg, self.joints, self.sm, self.lock)
@@ -100,7 +100,6 @@ class Daemon:
         self.servo: ServoThread | None = None
         self.endpoints: dict[str, BusEndpoint] = {}
         self._bus_index: dict[str, int] = {}
-        self._hb_from = math.inf                 # heartbeat checked from then on (monotonic s)
         self.counters: dict[str, int] = {"samples_lost": 0, "frames_lost": 0}
         self._mainline_thread: threading.Thread | None = None
         self._stop_mainline = threading.Event()
@@ -216,14 +215,19 @@ class Daemon:
         servo = self.servo
         assert servo is not None
         next_link = 0.0
-        route = {(al.bus, al.joint.cfg.node_id): al.link for al in self.links}
-        names = {b: name for name, b in self._bus_index.items()}
+        watching = False
         while not self._stop_mainline.wait(MAINLINE_S):
+            if not watching:
+                if not servo.running:
+                    continue          # it locks the memory first; nobody reads the buses
+                # the drives' heartbeats reach the masters again from the servo thread's
+                # first cycle on: their timeouts count from now, not from the boot
+                now = time.monotonic()
+                for al in self.links:
+                    al.link.master.heartbeat.restart(now)
+                watching = True
             try:
-                for b, cob, data, stamp in servo.frames():
-                    link = route.get((names.get(b, ""), cob & 0x7F))
-                    if link is not None:
-                        link.dispatch(cob, data, stamp)
+                self._dispatch_frames(servo)
                 now = time.monotonic()
                 if now >= next_link:
                     next_link = now + LINK_CHECK_S
@@ -232,6 +236,15 @@ class Daemon:
                 self._events(servo.status())
             except Exception:                 # keep watching: the servo thread runs on
                 log.exception("mainline thread")
+
+    def _dispatch_frames(self, servo: ServoThread) -> None:
+        """The non-cyclic frames the servo thread received, to the link of their bus and
+        node (SDO replies, EMCY, heartbeat, boot-up)."""
+        names = {b: name for name, b in self._bus_index.items()}
+        for b, cob, data, stamp in servo.frames():
+            link = self._route.get((names.get(b, ""), cob & 0x7F))
+            if link is not None:
+                link.dispatch(cob, data, stamp)
 
     def _link_faults(self) -> None:
         """EMCY and heartbeat loss: FAULT commands to the servo thread (it zeroes the torque
@@ -245,8 +258,7 @@ class Daemon:
                 al.fault_pending_since = None
                 if self.sm.state is not State.FAULT:
                     self.servo.post("fault", al.joint.index, lib.SRT_FAULT_EMCY)
-            if self.sm.state is not State.FAULT and time.monotonic() >= self._hb_from and \
-                    al.link.heartbeat_lost():
+            if self.sm.state is not State.FAULT and al.link.heartbeat_lost():
                 self.servo.post("fault", al.joint.index, lib.SRT_FAULT_HEARTBEAT)
 
     def _telemetry(self, s: np.ndarray) -> None:
@@ -419,10 +431,6 @@ class Daemon:
         if not servo.running:
             raise RuntimeError(f"the servo thread did not start (errno "
                                f"{int(servo.cdata.thread_errno)})")
-        # the drives' heartbeats reach the masters again from the servo thread's first cycle
-        # on; until one heartbeat timeout has passed after that, the consumers' last
-        # sighting is from the boot
-        self._hb_from = time.monotonic() + max(j.cfg.heartbeat_timeout_s for j in self.joints)
         self.warnings = servo.warnings()
         for w in self.warnings:
             log.warning("real-time set-up: %s", w)
@@ -487,12 +495,7 @@ class Daemon:
         if self._mainline_thread is not None:
             self._mainline_thread.join(2.0)
         if servo is not None:
-            names = {b: name for name, b in self._bus_index.items()}
-            route = {(al.bus, al.joint.cfg.node_id): al.link for al in self.links}
-            for b, cob, data, stamp in servo.frames():
-                link = route.get((names.get(b, ""), cob & 0x7F))
-                if link is not None:
-                    link.dispatch(cob, data, stamp)
+            self._dispatch_frames(servo)
             self._telemetry(servo.samples())
             st = servo.status()
             self.counters["samples_lost"] = int(st.tel_lost)
