@@ -78,3 +78,5 @@ def test_a_heartbeat_watch_restarted_counts_its_timeout_from_then() -> None:
     hb.on_frame(1, fr.encode_heartbeat(fr.NmtState.OPERATIONAL), 0.0)
     hb.restart(1.0)
     assert hb.check(1.2) == [] and hb.check(1.4) == [1]
+    hb.restart(2.0)
+    assert hb.nodes[1].lost and hb.nodes[1].last_seen == 1.0 and hb.check(2.1) == []
