@@ -1,4 +1,4 @@
-/* The cyclic CANopen exchange of one CST drive in one call per tick (see canio_cdef.h). */
+/* The cyclic CANopen exchange of one CiA 402 drive in one call per tick (see canio_cdef.h). */
 #include <errno.h>
 #include <math.h>
 #include <netinet/in.h>
@@ -45,6 +45,7 @@ int srt_canio_init(srt_canio *io, int32_t fd, int32_t node_id)
     io->fb.link_q = NAN;
     io->fb.link_acc = NAN;
     io->ferr_limit = INFINITY;
+    io->mode = SRT_CAN_MODE_CST;
     return SRT_OK;
 }
 
@@ -85,19 +86,21 @@ int srt_canio_set_udp(srt_canio *io, int32_t family, const uint8_t *addr, uint32
     return SRT_OK;
 }
 
-int srt_canio_add_tpdo(srt_canio *io, uint32_t cob_id, uint32_t n, const uint8_t *types,
-                       const uint8_t *fields)
+/* Lay out n entries packed in order into *p (<= 8 bytes); TPDO fields SRT_CAN_F_*, RPDO
+ * fields SRT_CAN_R_* (no REAL32 there: the values sent are integers). */
+static int lay_out(srt_can_pdo *p, uint32_t cob_id, uint32_t n, const uint8_t *types,
+                   const uint8_t *fields, int rpdo)
 {
-    if (!io || !types || !fields || n == 0 || n > SRT_CAN_MAX_ENTRIES) return SRT_E_ARG;
-    if (io->n_tpdo >= SRT_CAN_MAX_TPDO || cob_id > 0x7FF) return SRT_E_ARG;
-    for (uint32_t i = 0; i < io->n_tpdo; ++i)
-        if (io->tpdo[i].cob_id == cob_id) return SRT_E_ARG;
-    srt_can_tpdo *p = &io->tpdo[io->n_tpdo];
+    if (!types || !fields || n == 0 || n > SRT_CAN_MAX_ENTRIES || cob_id > 0x7FF) return SRT_E_ARG;
     uint32_t off = 0;
     for (uint32_t i = 0; i < n; ++i) {
         const uint32_t sz = type_size(types[i]);
-        if (sz == 0 || fields[i] > SRT_CAN_F_MODE || off + sz > 8) return SRT_E_ARG;
-        if (fields[i] == SRT_CAN_F_LINK_Q || fields[i] == SRT_CAN_F_LINK_ACC) {
+        if (sz == 0 || off + sz > 8) return SRT_E_ARG;
+        if (rpdo) {
+            if (fields[i] > SRT_CAN_R_MODE || types[i] == SRT_CAN_T_F32) return SRT_E_ARG;
+        } else if (fields[i] > SRT_CAN_F_MODE) {
+            return SRT_E_ARG;
+        } else if (fields[i] == SRT_CAN_F_LINK_Q || fields[i] == SRT_CAN_F_LINK_ACC) {
             if (types[i] != SRT_CAN_T_F32) return SRT_E_ARG;
         } else if (fields[i] != SRT_CAN_F_NONE && types[i] == SRT_CAN_T_F32) {
             return SRT_E_ARG;
@@ -108,8 +111,81 @@ int srt_canio_add_tpdo(srt_canio *io, uint32_t cob_id, uint32_t n, const uint8_t
     p->cob_id = cob_id;
     p->n = n;
     p->size = off;
-    ++io->n_tpdo;
     return SRT_OK;
+}
+
+int srt_canio_add_tpdo(srt_canio *io, uint32_t cob_id, uint32_t n, const uint8_t *types,
+                       const uint8_t *fields)
+{
+    if (!io || io->n_tpdo >= SRT_CAN_MAX_TPDO) return SRT_E_ARG;
+    for (uint32_t i = 0; i < io->n_tpdo; ++i)
+        if (io->tpdo[i].cob_id == cob_id) return SRT_E_ARG;
+    const int rc = lay_out(&io->tpdo[io->n_tpdo], cob_id, n, types, fields, 0);
+    if (rc == SRT_OK) ++io->n_tpdo;
+    return rc;
+}
+
+int srt_canio_add_rpdo(srt_canio *io, uint32_t cob_id, uint32_t n, const uint8_t *types,
+                       const uint8_t *fields)
+{
+    if (!io || io->configured || io->n_rpdo >= SRT_CAN_MAX_RPDO) return SRT_E_ARG;
+    for (uint32_t i = 0; i < io->n_rpdo; ++i)
+        if (io->rpdo[i].cob_id == cob_id) return SRT_E_ARG;
+    const int rc = lay_out(&io->rpdo[io->n_rpdo], cob_id, n, types, fields, 1);
+    if (rc == SRT_OK) ++io->n_rpdo;
+    return rc;
+}
+
+int srt_canio_set_mode(srt_canio *io, int32_t mode)
+{
+    if (!io || io->configured) return SRT_E_ARG;
+    if (mode != SRT_CAN_MODE_IP && mode != SRT_CAN_MODE_CSP && mode != SRT_CAN_MODE_CSV &&
+        mode != SRT_CAN_MODE_CST)
+        return SRT_E_ARG;
+    io->mode = mode;
+    return SRT_OK;
+}
+
+int srt_canio_is_rpdo(const srt_canio *io, uint32_t cob)
+{
+    for (uint32_t i = 0; i < io->n_rpdo; ++i)
+        if (io->rpdo[i].cob_id == cob) return 1;
+    return 0;
+}
+
+/* The value an RPDO entry carries this tick (see SRT_CAN_R_*). */
+static int64_t rpdo_value(const srt_canio *io, const srt_can_result *res, uint8_t field,
+                          int final)
+{
+    switch (field) {
+    case SRT_CAN_R_CONTROLWORD: return final ? SRT_CWV_SHUTDOWN : res->controlword;
+    case SRT_CAN_R_TARGET_TORQUE: return final ? 0 : res->torque_permille;
+    case SRT_CAN_R_TARGET_POSITION:
+    case SRT_CAN_R_IP_POSITION: return final ? io->fb.position : res->target_counts;
+    case SRT_CAN_R_TARGET_VELOCITY:
+    case SRT_CAN_R_VELOCITY_OFFSET: return final ? 0 : res->velocity_counts;
+    case SRT_CAN_R_TORQUE_OFFSET: return final ? 0 : res->offset_permille;
+    case SRT_CAN_R_MODE: return io->mode;
+    default: return 0;
+    }
+}
+
+uint32_t srt_canio_rpdos(const srt_canio *io, const srt_can_result *res, int final,
+                         uint32_t *cob, uint32_t *len, uint8_t (*data)[8])
+{
+    for (uint32_t k = 0; k < io->n_rpdo; ++k) {
+        const srt_can_pdo *p = &io->rpdo[k];
+        memset(data[k], 0, 8);
+        for (uint32_t i = 0; i < p->n; ++i) {
+            const srt_can_entry *e = &p->e[i];
+            const uint64_t v = (uint64_t)rpdo_value(io, res, e->field, final);
+            for (uint32_t b = 0; b < e->size; ++b)       /* little endian, two's complement */
+                data[k][e->offset + b] = (uint8_t)(v >> (8 * b));
+        }
+        cob[k] = p->cob_id;
+        len[k] = p->size;
+    }
+    return io->n_rpdo;
 }
 
 int srt_canio_configure(srt_canio *io, uint32_t rpdo_cob, uint32_t sync_overflow,
@@ -118,6 +194,15 @@ int srt_canio_configure(srt_canio *io, uint32_t rpdo_cob, uint32_t sync_overflow
                         int32_t feedback_timeout, int32_t sat_ticks, double ferr_limit)
 {
     if (!io || rpdo_cob > 0x7FF) return SRT_E_ARG;
+    if (io->n_rpdo == 0) {          /* the CST RPDO1: controlword, target torque */
+        const uint8_t types[2] = {SRT_CAN_T_U16, SRT_CAN_T_I16};
+        const uint8_t fields[2] = {SRT_CAN_R_CONTROLWORD, SRT_CAN_R_TARGET_TORQUE};
+        const int rc = lay_out(&io->rpdo[0], rpdo_cob, 2, types, fields, 1);
+        if (rc != SRT_OK) return rc;
+        io->n_rpdo = 1;
+    } else if (io->rpdo[0].cob_id != rpdo_cob) {
+        return SRT_E_ARG;
+    }
     if (sync_overflow == 1 || sync_overflow > 240) return SRT_E_ARG;
     if (sync_overflow >= 2 ? sync_index >= sync_overflow : sync_index != 0) return SRT_E_ARG;
     if (!(isfinite(rad_per_count) && rad_per_count > 0.0)) return SRT_E_ARG;
@@ -157,7 +242,7 @@ int srt_canio_permille(const srt_canio *io, double tau_axis, int32_t *permille)
     return SRT_OK;
 }
 
-static void decode_tpdo(srt_canio *io, const srt_can_tpdo *p, const uint8_t *d)
+static void decode_tpdo(srt_canio *io, const srt_can_pdo *p, const uint8_t *d)
 {
     srt_can_feedback *fb = &io->fb;
     for (uint32_t i = 0; i < p->n; ++i) {
@@ -413,7 +498,7 @@ static int drain(srt_canio *io, uint32_t *received)
             srt_canio_take(io, (uint32_t)i, &fr, stamp, received);
             continue;
         }
-        if (io->transport == SRT_CAN_TR_UDPMC && (cob == io->rpdo_cob || cob == SYNC_COB)) {
+        if (io->transport == SRT_CAN_TR_UDPMC && (srt_canio_is_rpdo(io, cob) || cob == SYNC_COB)) {
             ++io->stats.own;            /* multicast loops our own frames back */
             continue;
         }
@@ -428,6 +513,29 @@ static int drain(srt_canio *io, uint32_t *received)
             ++io->stats.other_lost;
         }
     }
+}
+
+static int32_t sat_i32(double x)
+{
+    if (x <= -2147483648.0) return INT32_MIN;
+    if (x >= 2147483647.0) return INT32_MAX;
+    return (int32_t)nearbyint(x);
+}
+
+/* CSP/CSV/IP: the reference in the drive's units (counts, counts/s, motor side; the
+ * position the PID would compare with, so the deflection compensation is kept) and the
+ * feed-forward as torque offset. GUARD_NAN when one is not finite. */
+static int32_t reference_values(const srt_canio *io, const srt_tick_out *tick,
+                                srt_can_result *res)
+{
+    const double to_motor = io->link_side ? io->gear_ratio : 1.0;
+    const double q = tick->q_cmp * to_motor / io->rad_per_count;
+    const double v = tick->ref.v * to_motor / io->rad_per_count;
+    if (!isfinite(q) || !isfinite(v)) return SRT_CAN_GUARD_NAN;
+    if (srt_canio_permille(io, tick->tau_ff, &res->offset_permille) < 0) return SRT_CAN_GUARD_NAN;
+    res->target_counts = sat_i32(q);
+    res->velocity_counts = sat_i32(v);
+    return SRT_CAN_GUARD_NONE;
 }
 
 void srt_canio_step(srt_canio *io, srt_axis *ax, srt_tick_out *tick, double t, int32_t run,
@@ -508,8 +616,11 @@ void srt_canio_step(srt_canio *io, srt_axis *ax, srt_tick_out *tick, double t, i
                 } else {
                     io->saturated = 0;
                 }
-                if (!guard && srt_canio_permille(io, tick->tau, &permille) < 0)
+                if (!guard && io->mode == SRT_CAN_MODE_CST &&
+                    srt_canio_permille(io, tick->tau, &permille) < 0)
                     guard = SRT_CAN_GUARD_NAN;
+                if (!guard && io->mode != SRT_CAN_MODE_CST)
+                    guard = reference_values(io, tick, res);
                 if (!guard) cw = io->cw_run;
             }
         }
@@ -517,6 +628,11 @@ void srt_canio_step(srt_canio *io, srt_axis *ax, srt_tick_out *tick, double t, i
     if (guard != SRT_CAN_GUARD_NONE) {
         cw = io->cw_fault;
         permille = 0;
+    }
+    if (guard != SRT_CAN_GUARD_NONE || !res->ticked) {   /* not moving: hold where it is */
+        res->target_counts = io->fb.position;
+        res->velocity_counts = 0;
+        res->offset_permille = 0;
     }
     res->guard = guard;
     res->controlword = cw;
@@ -573,19 +689,19 @@ int srt_can_cycle(srt_canio *io, srt_axis *ax, srt_tick_out *tick, double t, int
     /* 2. position, guards, tick */
     srt_canio_step(io, ax, tick, t, run, engaged, cw_idle, got, res);
 
-    /* 3. RPDO1, then SYNC */
+    /* 3. the RPDOs, then SYNC */
     const srt_link l = link_of(io);
-    const uint32_t cw = res->controlword;
-    const int16_t tq = (int16_t)res->torque_permille;
-    const uint16_t cw16 = (uint16_t)cw;
-    const uint8_t rpdo[4] = {(uint8_t)(cw16 & 0xFF), (uint8_t)(cw16 >> 8),
-                             (uint8_t)((uint16_t)tq & 0xFF), (uint8_t)((uint16_t)tq >> 8)};
-    if (srt_link_send(&l, io->rpdo_cob, 4, rpdo) < 0) {
-        res->sys_errno = errno;
-        res->sys_where = 3;
-        return SRT_E_SYS;
+    uint32_t cob[SRT_CAN_MAX_RPDO], len[SRT_CAN_MAX_RPDO];
+    uint8_t data[SRT_CAN_MAX_RPDO][8];
+    const uint32_t n = srt_canio_rpdos(io, res, 0, cob, len, data);
+    for (uint32_t k = 0; k < n; ++k) {
+        if (srt_link_send(&l, cob[k], len[k], data[k]) < 0) {
+            res->sys_errno = errno;
+            res->sys_where = 3;
+            return SRT_E_SYS;
+        }
+        ++res->sent;
     }
-    res->sent = 1;
     uint8_t counter = 0;
     if (io->sync_overflow >= 2) counter = (uint8_t)(io->sync_index + 1);
     if (srt_link_send(&l, SYNC_COB, counter ? 1 : 0, &counter) < 0) {
@@ -596,7 +712,7 @@ int srt_can_cycle(srt_canio *io, srt_axis *ax, srt_tick_out *tick, double t, int
     if (io->sync_overflow >= 2) io->sync_index = (io->sync_index + 1) % io->sync_overflow;
     ++io->syncs;
     res->sync_counter = counter;
-    res->sent = 2;
+    ++res->sent;
     res->done_ns = srt_rt_now_ns();
     return SRT_OK;
 }

@@ -14,8 +14,13 @@
  *   3. if `run` and the drive shows Operation Enabled: srt_axis_tick (at the first such tick
  *      of an engagement, `engaged` == 0, the queue is reset to hold the measured position and
  *      the PID is reset first);
- *   4. writes RPDO1 (controlword u16, target torque i16 per mille of the rated torque, motor
- *      side) and then SYNC (with its counter 1..overflow when overflow >= 2).
+ *   4. writes the RPDOs (the configured layout: srt_canio_add_rpdo; default RPDO1 = controlword
+ *      u16 + target torque i16 per mille of the rated torque, motor side) and then SYNC (with
+ *      its counter 1..overflow when overflow >= 2). What each RPDO entry carries depends on
+ *      the mode (srt_canio_set_mode): CST the torque (PID + feed-forward); CSP/CSV/IP the
+ *      reference (target position, target velocity, 0x60C1:1 in counts and counts/s, motor
+ *      side) and the feed-forward as torque offset (per mille) and reference velocity as
+ *      velocity offset -- the drive closes the loops.
  * Torque goes out as zero with io->cw_fault when a guard trips in this tick (feedback lost,
  * drive fault bit, tick error, following error, torque saturated too long, non-finite torque);
  * as zero with `cw_idle` when not ticking. The caller does the rest of the bookkeeping.
@@ -36,6 +41,7 @@
 #define SRT_CAN_TR_UDPMC     1      /* python-can udp_multicast datagrams */
 
 #define SRT_CAN_MAX_TPDO     4
+#define SRT_CAN_MAX_RPDO     4
 #define SRT_CAN_MAX_ENTRIES  8
 #define SRT_CAN_OTHER_CAP    64     /* non-TPDO frames kept per cycle (literal 64 below) */
 
@@ -59,6 +65,23 @@
 #define SRT_CAN_F_ERROR_CODE  7
 #define SRT_CAN_F_MODE        8
 
+/* What an RPDO entry carries (srt_canio_add_rpdo fields). */
+#define SRT_CAN_R_ZERO            0    /* mapped, sent as 0 */
+#define SRT_CAN_R_CONTROLWORD     1
+#define SRT_CAN_R_TARGET_TORQUE   2    /* per mille, motor side: PID + feed-forward (CST) */
+#define SRT_CAN_R_TARGET_POSITION 3    /* counts, motor side: the reference (CSP) */
+#define SRT_CAN_R_TARGET_VELOCITY 4    /* counts/s, motor side: the reference velocity (CSV) */
+#define SRT_CAN_R_TORQUE_OFFSET   5    /* per mille, motor side: the feed-forward (CSP/CSV/IP) */
+#define SRT_CAN_R_VELOCITY_OFFSET 6    /* counts/s, motor side: the reference velocity (CSP) */
+#define SRT_CAN_R_IP_POSITION     7    /* counts, motor side: the reference (IP, 0x60C1:1) */
+#define SRT_CAN_R_MODE            8    /* the mode of operation (0x6060) */
+
+/* Modes of operation (0x6060 values) the exchange drives. */
+#define SRT_CAN_MODE_IP   7
+#define SRT_CAN_MODE_CSP  8
+#define SRT_CAN_MODE_CSV  9
+#define SRT_CAN_MODE_CST 10
+
 /* Why zero torque with cw_fault went out this tick (srt_can_result.guard). */
 #define SRT_CAN_GUARD_NONE         0
 #define SRT_CAN_GUARD_FEEDBACK     1   /* no TPDO1 for feedback_timeout ticks */
@@ -70,17 +93,17 @@
 
 typedef struct srt_can_entry {
     uint8_t type;           /* SRT_CAN_T_* */
-    uint8_t field;          /* SRT_CAN_F_* */
+    uint8_t field;          /* SRT_CAN_F_* (TPDO) or SRT_CAN_R_* (RPDO) */
     uint8_t offset;         /* byte offset in the frame */
     uint8_t size;           /* bytes */
 } srt_can_entry;
 
-typedef struct srt_can_tpdo {
+typedef struct srt_can_pdo {
     uint32_t cob_id;        /* 11-bit */
-    uint32_t size;          /* bytes the mapping needs (a shorter frame is dropped) */
+    uint32_t size;          /* bytes the mapping needs (a shorter TPDO is dropped) */
     uint32_t n;             /* entries */
     srt_can_entry e[8];
-} srt_can_tpdo;
+} srt_can_pdo;
 
 /* Latest TPDO values (CiA 402 units), updated in place. */
 typedef struct srt_can_feedback {
@@ -124,8 +147,11 @@ typedef struct srt_canio {
     uint32_t dest_len;          /* UDPMC: bytes of the group's socket address in dest */
     uint8_t dest[28];           /* UDPMC: struct sockaddr_in / sockaddr_in6 of the group */
     uint32_t n_tpdo;
-    srt_can_tpdo tpdo[4];
-    /* RPDO1 (CST: controlword u16 @0, target torque i16 @2) and SYNC */
+    srt_can_pdo tpdo[4];
+    uint32_t n_rpdo;
+    srt_can_pdo rpdo[4];        /* default: RPDO1 = controlword u16 @0, target torque i16 @2 */
+    int32_t mode;               /* SRT_CAN_MODE_* (default CST) */
+    /* RPDO1's COB-ID and SYNC */
     uint32_t rpdo_cob;
     uint32_t sync_overflow;     /* 0: SYNC without counter, else 2..240 */
     uint32_t sync_index;        /* next counter - 1 (0..overflow-1) */
@@ -176,16 +202,20 @@ typedef struct srt_can_result {
     int32_t engaged_now;        /* queue and PID were reset before this tick (engagement) */
     int32_t guard;              /* SRT_CAN_GUARD_* */
     uint32_t controlword;       /* sent in RPDO1 */
-    int32_t torque_permille;    /* sent in RPDO1 */
+    int32_t torque_permille;    /* target torque sent (CST; 0 in the other modes) */
     uint32_t sync_counter;      /* sent in SYNC (0: none) */
     int32_t sent;               /* frames sent (2 when all went out) */
     int32_t sys_errno;          /* errno of a failed recv/send/ppoll (rc SRT_E_SYS), else 0 */
-    int32_t sys_where;          /* 1 recv, 2 ppoll, 3 send RPDO1, 4 send SYNC */
+    int32_t sys_where;          /* 1 recv, 2 ppoll, 3 send an RPDO, 4 send SYNC */
     int32_t stale;              /* the tick ran on a stale measurement: the PID held */
     int32_t _pad;
     double t;                   /* control time of the tick (s) */
     int64_t start_ns;           /* CLOCK_MONOTONIC when the exchange began */
     int64_t done_ns;            /* ... and when the SYNC had gone out (0 if it did not) */
+    int32_t target_counts;      /* CSP/IP: target position sent (counts, motor side) */
+    int32_t velocity_counts;    /* CSP/CSV: reference velocity sent (counts/s, motor side) */
+    int32_t offset_permille;    /* CSP/CSV/IP: torque offset sent (the feed-forward) */
+    int32_t _pad3;
 } srt_can_result;
 
 /* Zero *io and take the socket and node-ID (1..127). */
@@ -194,12 +224,19 @@ int srt_canio_init(srt_canio *io, int32_t fd, int32_t node_id);
  * in order (<= 8 bytes). Its bit in srt_can_result.received is its position (0 first). */
 int srt_canio_add_tpdo(srt_canio *io, uint32_t cob_id, uint32_t n, const uint8_t *types,
                        const uint8_t *fields);
+/* Append an RPDO: n entries of types[i] (SRT_CAN_T_*) carrying fields[i] (SRT_CAN_R_*),
+ * packed in order (<= 8 bytes). Before srt_canio_configure; none: the CST RPDO1. */
+int srt_canio_add_rpdo(srt_canio *io, uint32_t cob_id, uint32_t n, const uint8_t *types,
+                       const uint8_t *fields);
+/* The mode of operation (SRT_CAN_MODE_*) the RPDO values follow. Before configure. */
+int srt_canio_set_mode(srt_canio *io, int32_t mode);
 /* Switch the fd to python-can's udp_multicast datagrams sent to group `addr` (family 4:
  * 4 bytes, family 6: 16 bytes, network order) and `port` (1..65535). */
 int srt_canio_set_udp(srt_canio *io, int32_t family, const uint8_t *addr, uint32_t addr_len,
                       uint32_t port);
 /* The rest of the configuration (see the struct); sync_index is the next counter - 1, to
- * continue a counter someone else started. Sets configured = 1. */
+ * continue a counter someone else started. rpdo_cob: RPDO1's COB-ID (that of the first
+ * srt_canio_add_rpdo, or of the default CST RPDO1). Sets configured = 1. */
 int srt_canio_configure(srt_canio *io, uint32_t rpdo_cob, uint32_t sync_overflow,
                         uint32_t sync_index, double rad_per_count, double gear_ratio,
                         int32_t link_side, double rated_torque, double period, int64_t wait_ns,

@@ -41,6 +41,13 @@ int srt_link_rx_batch(const srt_link *l, srt_rx_frame *f, int32_t *kind, uint32_
 int srt_link_send_batch(const srt_link *l, const uint32_t *cob, const uint32_t *len,
                         const uint8_t (*data)[8], uint32_t n);
 
+/* 1 if cob is one of io's RPDOs (our own frame, looped back by multicast). */
+int srt_canio_is_rpdo(const srt_canio *io, uint32_t cob);
+/* io's RPDO frames for this tick's result res (final: the shutdown controlword, zero
+ * torque and offsets, the measured position as target): cob/len/data[k] for k < the count
+ * returned (io->n_rpdo). The one place that writes the RPDO layout. */
+uint32_t srt_canio_rpdos(const srt_canio *io, const srt_can_result *res, int final,
+                         uint32_t *cob, uint32_t *len, uint8_t (*data)[8]);
 /* Index of the TPDO of io with this COB-ID, or -1. */
 int srt_canio_tpdo_index(const srt_canio *io, uint32_t cob);
 /* 1 while the TPDO1 answering the last SYNC sent is owed (a TPDO1 has been seen before). */

@@ -62,7 +62,9 @@ int srt_servo_add_axis(srt_servo *S, srt_canio *io, srt_axis *ax, int32_t bus, i
     for (int32_t i = 0; i < S->n_axes; ++i) {
         const srt_servo_axis *o = &S->axis[i];
         if (o->io == io || o->ax == ax) return SRT_E_ARG;
-        if (o->bus == bus && o->io->rpdo_cob == io->rpdo_cob) return SRT_E_ARG;
+        if (o->bus != bus) continue;
+        for (uint32_t k = 0; k < io->n_rpdo; ++k)
+            if (srt_canio_is_rpdo(o->io, io->rpdo[k].cob_id)) return SRT_E_ARG;
     }
     srt_servo_axis *A = &S->axis[S->n_axes];
     memset(A, 0, sizeof *A);
@@ -307,7 +309,7 @@ static void take_frame(srt_servo *S, int32_t b, const srt_rx_frame *f, int64_t s
             srt_canio_take(A->io, (uint32_t)k, f, stamp, &got[i]);
             return;
         }
-        if (B->transport == SRT_CAN_TR_UDPMC && f->id == A->io->rpdo_cob) {
+        if (B->transport == SRT_CAN_TR_UDPMC && srt_canio_is_rpdo(A->io, f->id)) {
             ++B->own;
             return;
         }
@@ -410,27 +412,20 @@ static void step_axis(srt_servo *S, int32_t i, double t, uint32_t got)
     }
 }
 
-/* The RPDOs of bus b's axes, then its SYNC, in one system call. */
+/* The RPDOs of bus b's axes, then its SYNC (one system call per SRT_LINK_BATCH frames). */
 static void send_bus(srt_servo *S, int32_t b, int final)
 {
     srt_servo_bus *B = &S->bus[b];
     const srt_link l = {B->fd, B->transport, B->dest_len, B->dest};
-    uint32_t cob[SRT_LINK_BATCH], len[SRT_LINK_BATCH];
-    uint8_t data[SRT_LINK_BATCH][8];
+    enum { CAP = SRT_SERVO_MAX_AXES * SRT_CAN_MAX_RPDO + 1 };
+    uint32_t cob[CAP], len[CAP];
+    uint8_t data[CAP][8];
     uint32_t n = 0;
-    for (int32_t i = 0; i < S->n_axes && n + 1 < SRT_LINK_BATCH; ++i) {
+    for (int32_t i = 0; i < S->n_axes; ++i) {
         srt_servo_axis *A = &S->axis[i];
         if (A->bus != b) continue;
-        const uint16_t cw = final ? SRT_CWV_SHUTDOWN : (uint16_t)A->res.controlword;
-        const int16_t tq = final ? 0 : (int16_t)A->res.torque_permille;
-        const uint8_t d[4] = {(uint8_t)(cw & 0xFF), (uint8_t)(cw >> 8),
-                              (uint8_t)((uint16_t)tq & 0xFF), (uint8_t)((uint16_t)tq >> 8)};
-        cob[n] = A->io->rpdo_cob;
-        len[n] = 4;
-        memset(data[n], 0, 8);
-        memcpy(data[n], d, 4);
-        ++n;
-        A->cw_prev = cw;
+        n += srt_canio_rpdos(A->io, &A->res, final, cob + n, len + n, data + n);
+        A->cw_prev = final ? SRT_CWV_SHUTDOWN : (uint16_t)A->res.controlword;
     }
     uint8_t counter = 0;
     if (B->sync_overflow >= 2) counter = (uint8_t)(B->sync_index + 1);
@@ -439,7 +434,14 @@ static void send_bus(srt_servo *S, int32_t b, int final)
     memset(data[n], 0, 8);
     data[n][0] = counter;
     ++n;
-    const int sent = srt_link_send_batch(&l, cob, len, (const uint8_t(*)[8])data, n);
+    int sent = 0;                       /* in batches of SRT_LINK_BATCH, in order */
+    for (uint32_t k = 0; k < n; k += SRT_LINK_BATCH) {
+        const uint32_t m = n - k < SRT_LINK_BATCH ? n - k : SRT_LINK_BATCH;
+        const int w = srt_link_send_batch(&l, cob + k, len + k, (const uint8_t(*)[8])(data + k), m);
+        if (w > 0) sent += w;
+        if (w < (int)m) break;
+    }
+    if (sent == 0 && n) sent = -1;
     if (sent < (int)n) {
         B->send_errors += n - (uint32_t)(sent > 0 ? sent : 0);
         B->last_errno = errno;

@@ -395,7 +395,7 @@ def test_saturation_guard_after_n_ticks(pair: Pair) -> None:
 def test_a_closed_peer_raises_like_python_can(pair: Pair) -> None:
     ex = exchange(pair)
     pair.peer.close()
-    with pytest.raises(can.CanOperationError, match="transmit RPDO1"):
+    with pytest.raises(can.CanOperationError, match="transmit an RPDO"):
         ex.cycle(None, 0.0, False, False, 0)
 
 
@@ -410,12 +410,13 @@ def test_a_bad_fd_raises() -> None:
 
 
 def test_bad_configuration_is_refused(pair: Pair) -> None:
-    from servo_rt.canopen.master import PdoPlan
+    from servo_rt.canopen.master import PdoPlan, PdoSpec
     from servo_rt.cia402 import objects as o
     from servo_rt.errors import CoreError
 
-    with pytest.raises(InputError, match="CST RPDO1"):
-        PdoExchange(pair.c.fileno(), NODE, default_plan(o.Mode.CSP), SCALING, side="motor",
+    no_cw = PdoPlan(default_plan().tpdos, (PdoSpec(((o.TARGET_TORQUE, 0),)),))
+    with pytest.raises(InputError, match="controlword in RPDO1"):
+        PdoExchange(pair.c.fileno(), NODE, no_cw, SCALING, side="motor",
                      limits=LoopLimits(period_s=PERIOD))
     with pytest.raises(InputError, match="side"):
         PdoExchange(pair.c.fileno(), NODE, default_plan(), SCALING, side="load",

@@ -123,7 +123,13 @@ def test_cross_checks(doc):
     d["axes"][0]["mode"] = "csp"
     assert "axes[0].pid: not used in mode csp" in err(d)
     del d["axes"][0]["pid"]
-    # CSP's two RPDOs do not fit a 0.5 ms cycle at 1 Mbit/s beside three TPDOs
+    # CSP packs controlword + target position + torque offset into one RPDO: it fits
+    assert parse_config(d, "axis.toml").axes[0].pid is None
+    # two RPDOs do not fit a 0.5 ms cycle at 1 Mbit/s beside three TPDOs
+    d["axes"][0]["pdo"] = {
+        "rpdo": [{"objects": ["0x6040", "0x60B2"]}, {"objects": ["0x607A"]}],
+        "tpdo": [{"objects": ["0x6041", "0x6064"]}, {"objects": ["0x606C", "0x6077"]},
+                 {"objects": ["0x2100:1", "0x2100:2"], "transmission": 2}]}
     assert "needs 552 bit per cycle, 52 more than a 500 us cycle" in err(d)
     d.setdefault("loop", {})["period_s"] = 0.001
     assert parse_config(d, "axis.toml").axes[0].pid is None

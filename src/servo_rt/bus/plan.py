@@ -31,11 +31,10 @@ LINK_EVERY = 2                  # TPDO3 (link data) every 2nd SYNC, as the drive
 
 def axis_frames(ax: AxisSection, link_every: int = LINK_EVERY) -> list[CyclicFrame]:
     """The cyclic frames of one axis (its PDO plan, without the bus's SYNC)."""
-    from servo_rt.canopen.master import default_plan
-    from servo_rt.cia402 import objects as o
+    from servo_rt.canopen.description import load
+    from servo_rt.cia402.layout import axis_plan
 
-    mode = o.Mode.CSP if ax.mode == "csp" else o.Mode.CST
-    plan = default_plan(mode, link_every)
+    plan = axis_plan(ax, load(ax.eds, ax.node_id), f"axes[{ax.name}]", link_every)
     return [CyclicFrame(f"{ax.name}.{f.name}", f.dlc, f.every, f.extended)
             for f in plan.frames(False) if f.name != "SYNC"]
 

@@ -24,6 +24,7 @@ from typing import Self
 
 import can
 import canopen
+from canopen.sdo.exceptions import SdoError
 
 from servo_rt.bus.load import BusLoad, CyclicFrame, check_bus_load
 from servo_rt.canopen import frames as f
@@ -48,18 +49,42 @@ MAPPABLE: dict[tuple[int, int], tuple[DataType, str]] = {
     (o.TARGET_TORQUE, 0): (DataType.INTEGER16, "target_torque"),
     (o.TARGET_POSITION, 0): (DataType.INTEGER32, "target_position"),
     (o.TORQUE_OFFSET, 0): (DataType.INTEGER16, "torque_offset"),
+    (o.VELOCITY_OFFSET, 0): (DataType.INTEGER32, "velocity_offset"),
+    (o.TARGET_VELOCITY, 0): (DataType.INTEGER32, "target_velocity"),
+    (o.IP_DATA, 1): (DataType.INTEGER32, "ip_position"),
     (o.MODES_OF_OPERATION, 0): (DataType.INTEGER8, "mode_command"),
 }
 
 
 @dataclass(frozen=True)
 class PdoSpec:
+    """One PDO: its objects in frame order and their data types (default: MAPPABLE's)."""
+
     objects: tuple[tuple[int, int], ...]
-    every: int = 1           # TPDO transmission type 1..240 (every n-th SYNC); RPDO: 1
+    every: int = 1           # transmission type: TPDO 1..240 (every n-th SYNC); RPDO 1 (or
+                             # 0..240, 254, 255 as configured)
+    types: tuple[DataType, ...] = ()
+    cob_id: int | None = None    # None: the predefined connection set
+
+    def __post_init__(self) -> None:
+        if not self.types:
+            object.__setattr__(self, "types", tuple(MAPPABLE[x][0] for x in self.objects))
+
+    @property
+    def fmt(self) -> str:
+        return "<" + "".join(STRUCT_FORMAT[t] for t in self.types)
 
     @property
     def size(self) -> int:
-        return struct.calcsize("<" + "".join(STRUCT_FORMAT[MAPPABLE[x][0]] for x in self.objects))
+        return struct.calcsize(self.fmt)
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        """What each object is to servo-rt (MAPPABLE's names; "" for one it only maps)."""
+        return tuple(MAPPABLE[x][1] if x in MAPPABLE else "" for x in self.objects)
+
+    def cob(self, kind: str, number: int, node_id: int) -> int:
+        return self.cob_id if self.cob_id is not None else pdo_cob_id(kind, number, node_id)
 
 
 @dataclass(frozen=True)
@@ -71,7 +96,7 @@ class PdoPlan:
     def frames(self, sync_counter: bool) -> list[CyclicFrame]:
         out = [CyclicFrame("SYNC", 1 if sync_counter else 0)]
         out += [CyclicFrame(f"TPDO{i}", p.size, p.every) for i, p in enumerate(self.tpdos, 1)]
-        out += [CyclicFrame(f"RPDO{i}", p.size, p.every) for i, p in enumerate(self.rpdos, 1)]
+        out += [CyclicFrame(f"RPDO{i}", p.size, 1) for i, p in enumerate(self.rpdos, 1)]
         return out
 
 
@@ -136,16 +161,15 @@ class CyclicExchange:
         self._expected = 0
         self._every = []
         for i, spec in enumerate(plan.tpdos):
-            fmt = "<" + "".join(STRUCT_FORMAT[MAPPABLE[x][0]] for x in spec.objects)
-            names = tuple(MAPPABLE[x][1] for x in spec.objects)
-            self._tpdo[pdo_cob_id("tpdo", i + 1, node)] = (1 << i, struct.Struct(fmt), names)
+            self._tpdo[spec.cob("tpdo", i + 1, node)] = (1 << i, struct.Struct(spec.fmt),
+                                                         spec.names)
             self._every.append(spec.every)
         self._rpdo_msgs: list[can.Message] = []
         self._rpdo_structs: list[struct.Struct] = []
         for i, spec in enumerate(plan.rpdos):
-            st = struct.Struct("<" + "".join(STRUCT_FORMAT[MAPPABLE[x][0]] for x in spec.objects))
+            st = struct.Struct(spec.fmt)
             self._rpdo_structs.append(st)
-            self._rpdo_msgs.append(can.Message(arbitration_id=pdo_cob_id("rpdo", i + 1, node),
+            self._rpdo_msgs.append(can.Message(arbitration_id=spec.cob("rpdo", i + 1, node),
                                                data=bytearray(st.size), is_extended_id=False))
         self._k = 0
 
@@ -240,7 +264,8 @@ class CyclicExchange:
             return
         fb = self.feedback
         for name, value in zip(names, st.unpack_from(data)):
-            setattr(fb, name, value)
+            if name:
+                setattr(fb, name, value)
         fb.received |= bit
         fb.stamp = msg.timestamp
 
@@ -274,7 +299,15 @@ class CyclicExchange:
 
 
 class MasterError(RuntimeError):
-    pass
+    """A drive did not do what boot asked (one line: node, object, why)."""
+
+
+class SdoAbortError(MasterError):
+    """The drive answered an SDO request with an abort code."""
+
+    def __init__(self, message: str, code: int) -> None:
+        super().__init__(message)
+        self.code = code
 
 
 class Master:
@@ -367,21 +400,44 @@ class Master:
     def sdo_write(self, index: int, sub: int, data: bytes) -> None:
         self._retry(lambda: self.node.sdo.download(index, sub, data))
 
+    def label(self, index: int, sub: int = 0) -> str:
+        """``0x6071:0 Target torque``: the object as the EDS names it."""
+        var = self.node.object_dictionary.get_variable(index, sub)
+        name = f" {var.name}" if var is not None else ""
+        return f"0x{index:04X}:{sub}{name}"
+
+    def _sdo_error(self, exc: Exception, index: int, sub: int, what: str) -> MasterError:
+        """One line: the node, the object, the abort code and its meaning (or the timeout)."""
+        where = f"node {self.node_id}: {self.label(index, sub)}"
+        if isinstance(exc, canopen.SdoAbortedError):
+            meaning = canopen.SdoAbortedError.CODES.get(exc.code, "abort code not in CiA 301")
+            return SdoAbortError(f"{where}: SDO abort 0x{exc.code:08X} ({meaning}) {what}",
+                                 exc.code)
+        return MasterError(f"{where}: no answer {what} (SDO timeout: {exc})")
+
     def read(self, index: int, sub: int = 0) -> int | float | str:
-        """Typed read by the EDS' data type."""
+        """Typed read by the EDS' data type. SDO aborts and timeouts raise MasterError with
+        one line naming the node and the object."""
         var = self.node.object_dictionary.get_variable(index, sub)
         if var is None:
-            raise MasterError(f"0x{index:04X}:{sub} is not in the EDS")
-        value = var.decode_raw(self.sdo_read(index, sub))
+            raise MasterError(f"node {self.node_id}: 0x{index:04X}:{sub} is not in the EDS")
+        try:
+            value = var.decode_raw(self.sdo_read(index, sub))
+        except SdoError as exc:
+            raise self._sdo_error(exc, index, sub, "reading it") from None
         if isinstance(value, (bytes, bytearray)):
-            raise MasterError(f"0x{index:04X}:{sub} is a domain, not a value")
+            raise MasterError(f"node {self.node_id}: {self.label(index, sub)} is a domain, "
+                              f"not a value")
         return value  # type: ignore[no-any-return]
 
     def write(self, index: int, sub: int, value: float | str) -> None:
         var = self.node.object_dictionary.get_variable(index, sub)
         if var is None:
-            raise MasterError(f"0x{index:04X}:{sub} is not in the EDS")
-        self.sdo_write(index, sub, var.encode_raw(value))
+            raise MasterError(f"node {self.node_id}: 0x{index:04X}:{sub} is not in the EDS")
+        try:
+            self.sdo_write(index, sub, var.encode_raw(value))
+        except SdoError as exc:
+            raise self._sdo_error(exc, index, sub, f"writing {value!r}") from None
 
     @staticmethod
     def _retry(fn, attempts: int = 3):  # type: ignore[no-untyped-def]
@@ -409,22 +465,29 @@ class Master:
         for kind, specs in (("tpdo", plan.tpdos), ("rpdo", plan.rpdos)):
             comm0, map0 = (0x1800, 0x1A00) if kind == "tpdo" else (0x1400, 0x1600)
             for i in range(counts[kind]):
-                cob = pdo_cob_id(kind, i + 1, self.node_id)
+                spec = specs[i] if i < len(specs) else None
+                cob = spec.cob(kind, i + 1, self.node_id) if spec else self._default_cob(comm0 + i)
                 self.write(comm0 + i, 1, cob | COB_ID_INVALID)
-                if i >= len(specs):
+                if spec is None:
                     continue
-                spec = specs[i]
                 self.write(map0 + i, 0, 0)
-                for s, (index, sub) in enumerate(spec.objects, 1):
-                    bits = 8 * struct.calcsize("<" + STRUCT_FORMAT[MAPPABLE[(index, sub)][0]])
+                for s, ((index, sub), dtype) in enumerate(zip(spec.objects, spec.types), 1):
+                    bits = 8 * struct.calcsize("<" + STRUCT_FORMAT[dtype])
                     self.write(map0 + i, s, mapping_entry(index, sub, bits))
                 self.write(map0 + i, 0, len(spec.objects))
-                self.write(comm0 + i, 2, spec.every if kind == "tpdo" else 1)
+                self.write(comm0 + i, 2, spec.every)
                 self.write(comm0 + i, 1, cob)
-        self.write(o.COMM_CYCLE_PERIOD, 0, round(period * 1e6))
-        self.write(o.SYNC_OVERFLOW, 0, sync_overflow)
+        if o.COMM_CYCLE_PERIOD in od:
+            self.write(o.COMM_CYCLE_PERIOD, 0, round(period * 1e6))
+        if o.SYNC_OVERFLOW in od:       # without it the caller sends SYNC without a counter
+            self.write(o.SYNC_OVERFLOW, 0, sync_overflow)
         self.cyclic = CyclicExchange(self, plan, sync_overflow)
         return self.cyclic
+
+    def _default_cob(self, comm: int) -> int:
+        """The EDS' default COB-ID of a PDO (its 11 bits), to invalidate it."""
+        var = self.node.object_dictionary.get_variable(comm, 1)
+        return int(var.default or 0) & 0x7FF if var is not None else 0
 
     def start_cyclic(self) -> CyclicExchange:
         """Hand the bus to the calling (loop) thread."""

@@ -36,13 +36,24 @@ TORQUE_ACTUAL = 0x6077          # per mille of rated torque
 TARGET_POSITION = 0x607A        # counts, motor side
 ENCODER_RESOLUTION = 0x608F     # 1 encoder increments, 2 motor revolutions
 GEAR_RATIO = 0x6091             # 1 motor revolutions, 2 shaft revolutions
+FEED_CONSTANT = 0x6092          # 1 feed, 2 shaft revolutions
+VELOCITY_OFFSET = 0x60B1        # counts/s, motor side
 TORQUE_OFFSET = 0x60B2          # per mille of rated torque
+IP_DATA = 0x60C1                # 1: interpolated position, counts, motor side
+IP_PERIOD = 0x60C2              # 1 period value, 2 period index (period = value * 10^index s)
+TARGET_VELOCITY = 0x60FF        # counts/s, motor side
 SUPPORTED_MODES = 0x6502
 
 
 class Mode(IntEnum):
+    IP = 7        # interpolated position (0x60C1:1 each cycle, 0x60C2 the period)
     CSP = 8       # cyclic synchronous position (drive closes the loop; torque offset 0x60B2)
+    CSV = 9       # cyclic synchronous velocity (drive closes the velocity loop)
     CST = 10      # cyclic synchronous torque (servo-rt computes PID + feed-forward)
+
+
+#: configuration name -> mode
+MODE_NAMES = {"ip": Mode.IP, "csp": Mode.CSP, "csv": Mode.CSV, "cst": Mode.CST}
 
 
 SUPPORTED_MODES_BITS = (1 << 7) | (1 << 9)   # CSP, CST

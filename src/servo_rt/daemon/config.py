@@ -25,7 +25,7 @@ from servo_rt.inputs import check_memory, did_you_mean, read_text, unknown_key
 
 OVERRUN_POLICIES = ("skip", "catch-up")
 EXCHANGES = ("auto", "c", "python")
-MODES = ("cst", "csp")
+MODES = ("cst", "csp", "csv", "ip")
 SIDES = ("motor", "link")
 FF_REFERENCES = ("load", "motor")
 DEFAULT_SOCKET = "/run/servo-rt/control.sock"
@@ -123,6 +123,34 @@ class LimitsSection:
 
 
 @dataclass(frozen=True)
+class SdoWrite:
+    """[[axes.sdo]]: one SDO write at boot (its data type comes from the EDS)."""
+
+    index: int
+    subindex: int
+    value: int | float | str
+    where: str = ""                     # the key path, for messages
+
+
+@dataclass(frozen=True)
+class PdoChannel:
+    """One [[axes.pdo.rpdo]] / [[axes.pdo.tpdo]] entry: the objects of one PDO, in order."""
+
+    objects: tuple[str | int, ...]      # "0x6040", "0x60C1:1" or EDS names
+    cob_id: int | None = None           # None ("auto"): the predefined connection set
+    transmission: int = 1               # transmission type (1: every SYNC)
+    where: str = ""
+
+
+@dataclass(frozen=True)
+class PdoSection:
+    """[axes.pdo]: the PDO mapping wanted instead of the one derived from the EDS and mode."""
+
+    rpdo: tuple[PdoChannel, ...]
+    tpdo: tuple[PdoChannel, ...]
+
+
+@dataclass(frozen=True)
 class AxisSection:
     name: str
     node_id: int                        # CANopen node-ID 1..127
@@ -139,6 +167,9 @@ class AxisSection:
                                         # 0: 20 periods, at least 2 ms
     bus: str = ""                       # name of its bus ([bus] or one of [[buses]]); "": first
     fault_group: int = 0                # a fault on one axis stops every axis of its group
+    eds: str = ""                       # EDS/DCF of the drive (resolved path); "": the bundled one
+    sdo: tuple[SdoWrite, ...] = ()      # [[axes.sdo]] writes at boot, in order
+    pdo: PdoSection | None = None       # [axes.pdo]; None: derived from the EDS and the mode
 
     def counts_to_rad(self, counts: float) -> float:
         """Encoder counts -> axis-side angle (rad)."""
@@ -156,7 +187,12 @@ class AxisSection:
         from servo_rt.core import PidParams
 
         if self.pid is None:
-            raise InputError(f"axes[{self.name}].pid: axis in mode {self.mode} has no PID")
+            if self.mode == "cst":
+                raise InputError(f"axes[{self.name}].pid: axis in mode {self.mode} has no PID")
+            # the drive closes the loops: the command is the feed-forward alone (sent as
+            # torque offset), saturated at the torque limit
+            return PidParams(kp=0.0, ki=0.0, kd=0.0, d_tau=0.0, i_limit=0.0,
+                             out_limit=self.limits.torque_nm, dt=dt)
         p = self.pid
         return PidParams(kp=p.kp, ki=p.ki, kd=p.kd, d_tau=p.d_tau, i_limit=p.i_limit,
                          out_limit=self.limits.torque_nm, dt=dt)
@@ -220,6 +256,9 @@ KEYS_TOP = _keys(DaemonConfig, drop=("source",)) + ("bus",)
 KEYS_BUS = _keys(BusSection)
 KEYS_LOOP = _keys(LoopSection)
 KEYS_AXIS = _keys(AxisSection)
+KEYS_SDO = ("index", "subindex", "value")
+KEYS_PDO = ("rpdo", "tpdo")
+KEYS_PDO_CHANNEL = ("objects", "cob_id", "transmission")
 KEYS_ENCODER = _keys(EncoderSection)
 KEYS_PID = _keys(PidSection)
 KEYS_FEEDFORWARD = _keys(FeedForwardSection, drop=("model",))
@@ -471,6 +510,68 @@ def _limits(t: _Table) -> LimitsSection:
     return lim
 
 
+def _object_ref(t: _Table, key: str, v: Any) -> str | int:
+    if isinstance(v, bool) or not isinstance(v, (int, str)) or (isinstance(v, int) and
+                                                                  not 0 < v <= 0xFFFF):
+        t.fail(key, f"expected an object index (0x6071), \"index:sub\" or an EDS name, got "
+                    f"{_tname(v)} {v!r}")
+    return v
+
+
+def _sdo(t: _Table) -> tuple[SdoWrite, ...]:
+    raw = t.raw("sdo", False)
+    if raw is None:
+        return ()
+    if not isinstance(raw, list):
+        t.fail("sdo", "expected [[axes.sdo]] tables (index, subindex, value)")
+    out = []
+    for i, item in enumerate(raw):
+        w = _Table(item, t.where(f"sdo[{i}]"), t.src, KEYS_SDO)
+        index = w.integer("index", ge=1, le=0xFFFF)
+        sub = w.integer("subindex", 0, ge=0, le=0xFF)
+        value = w.raw("value", True)
+        if isinstance(value, bool) or not isinstance(value, (int, float, str)):
+            w.fail("value", f"expected a number or a string, got {_tname(value)} {value!r}")
+        w.finish()
+        out.append(SdoWrite(index, sub, value, w.path))
+    return tuple(out)
+
+
+def _pdo(t: _Table | None) -> PdoSection | None:
+    if t is None:
+        return None
+    kinds: dict[str, tuple[PdoChannel, ...]] = {}
+    for kind in KEYS_PDO:
+        raw = t.raw(kind, False) or []
+        if not isinstance(raw, list):
+            t.fail(kind, f"expected [[{t.path}.{kind}]] tables")
+        chans = []
+        for i, item in enumerate(raw):
+            c = _Table(item, t.where(f"{kind}[{i}]"), t.src, KEYS_PDO_CHANNEL)
+            objs = c.raw("objects", True)
+            if not isinstance(objs, list) or not objs:
+                c.fail("objects", "expected a non-empty list of objects (\"0x6040\", "
+                                  "\"0x60C1:1\" or EDS names)")
+            refs = tuple(_object_ref(c, f"objects[{j}]", v) for j, v in enumerate(objs))
+            cob: int | None = None
+            raw_cob = c.raw("cob_id", False)
+            if raw_cob is not None and raw_cob != "auto":
+                cob = c.integer("cob_id", ge=0x81, le=0x7FF)
+            tx = c.integer("transmission", 1, ge=0, le=255)
+            if kind == "tpdo" and not 1 <= tx <= 240:
+                c.fail("transmission", f"servo-rt reads TPDOs synchronously: 1..240 "
+                                       f"(every n-th SYNC), got {tx}")
+            if kind == "rpdo" and 240 < tx < 254:
+                c.fail("transmission", f"must be 0..240, 254 or 255, got {tx}")
+            c.finish()
+            chans.append(PdoChannel(refs, cob, tx, c.path))
+        kinds[kind] = tuple(chans)
+    t.finish()
+    if not kinds["rpdo"] or not kinds["tpdo"]:
+        t.fail("", "give both [[...pdo.rpdo]] and [[...pdo.tpdo]] (or leave [axes.pdo] out)")
+    return PdoSection(kinds["rpdo"], kinds["tpdo"])
+
+
 def _axis(t: _Table) -> AxisSection:
     name = t.string("name")
     if not name or not name.replace("-", "").replace("_", "").isalnum():
@@ -486,14 +587,19 @@ def _axis(t: _Table) -> AxisSection:
     group = t.integer("fault_group", 0, ge=0, le=1000)
     enc = _encoder(t.table("encoder", known=KEYS_ENCODER))  # type: ignore[arg-type]
     pid_t = t.table("pid", required=mode == "cst", known=KEYS_PID)
-    if mode == "csp" and pid_t is not None:
-        t.fail("pid", "not used in mode csp (the drive closes the position loop); remove it")
+    if mode != "cst" and pid_t is not None:
+        t.fail("pid", f"not used in mode {mode} (the drive closes the loops); remove it")
     pid = _pid(pid_t) if pid_t is not None else None
     ff = _feedforward(t.table("feedforward", required=False, known=KEYS_FEEDFORWARD))
     lim = _limits(t.table("limits", known=KEYS_LIMITS))  # type: ignore[arg-type]
+    eds = t.string("eds", "")
+    if eds and not Path(eds).is_absolute():       # relative to the configuration file
+        eds = str(Path(t.src).parent / eds) if t.src not in ("config", "") else eds
+    sdo = _sdo(t)
+    pdo = _pdo(t.table("pdo", required=False, known=KEYS_PDO))
     t.finish()
     return AxisSection(name, node_id, mode, side, gear, enc, pid, ff, lim, rated, hb, sync_to,
-                       bus, group)
+                       bus, group, eds, sdo, pdo)
 
 
 def _control(t: _Table | None) -> ControlSection:
@@ -558,6 +664,10 @@ def parse_config(data: Mapping[str, Any], source: str = "config") -> DaemonConfi
                              f"[{seen_ids[(on, ax.node_id)]}]'s node-ID on bus {on!r}")
         seen_names[ax.name] = i
         seen_ids[(on, ax.node_id)] = i
+    from servo_rt.cia402.layout import check_axis
+
+    for i, ax in enumerate(axes):                 # against its EDS, before anything is sent
+        check_axis(ax, f"{source}: axes[{i}]", loop.period_s)
     control = _control(top.table("control", required=False, known=KEYS_CONTROL))
     telemetry = _telemetry(top.table("telemetry", required=False,
                                           known=KEYS_TELEMETRY))

@@ -1,4 +1,4 @@
-"""One CiA 402 drive in cyclic synchronous torque (CST), as the daemon's loop sees it.
+"""One CiA 402 drive in a cyclic mode (CST, CSP, CSV, IP), as the daemon's loop sees it.
 
 Set-up (NMT reset, boot-up, SDO configuration, PDO mapping, NMT start) happens before the servo
 thread starts, with the ``canopen`` library; from then on the servo thread (csrc/servo.c) owns
@@ -8,7 +8,8 @@ the SYNC, steps, and answers; the next cycle reads it: one period of delay. The 
 frames the servo thread receives come back through :meth:`DriveLink.dispatch`. Units are
 converted in one place, :class:`servo_rt.cia402.units.Scaling` (mirrored in C by canio.c and
 checked against it by the tests); the axis side (motor or link) comes from the
-configuration.
+configuration. The drive is described by the axis' EDS/DCF (``eds``, default the simulated
+drive's); :mod:`servo_rt.cia402.layout` decides its PDO layout and SDO writes from it.
 """
 from __future__ import annotations
 
@@ -20,6 +21,7 @@ import can
 from servo_rt.canopen.master import CyclicExchange, Master
 from servo_rt.cia402 import objects as o
 from servo_rt.cia402.drive_control import AxisSetup, Cia402Axis
+from servo_rt.cia402.layout import axis_drive
 from servo_rt.cia402.statemachine import (
     CONTROLWORD,
     Command,
@@ -38,22 +40,25 @@ class DriveLink:
     """The CAN side of one axis: set-up by SDO, then SYNC -> TPDOs -> RPDO each tick."""
 
     def __init__(self, bus: can.BusABC, cfg: DaemonConfig, axis: AxisSection) -> None:
-        if axis.mode != "cst":
-            raise InputError(f"{cfg.source}: axes[{axis.name}].mode: servo-rt run drives "
-                             f"'cst' axes (the drive closes its own loop in 'csp'; not wired yet)")
         self.cfg = cfg
         self.axis = axis
         period = cfg.loop.period_s
         bitrate = cfg.bus_of(axis).bitrate or 1_000_000
-        self.master = Master(bus, axis.node_id, heartbeat_timeout=axis.heartbeat_timeout_s)
-        self.setup = AxisSetup(mode=o.Mode.CST, period=period, bitrate=bitrate,
+        where = f"{cfg.source}: axes[{cfg.axes.index(axis)}]"
+        self.drive = axis_drive(axis, where, period)
+        self.master = Master(bus, axis.node_id, eds=self.drive.desc.path,
+                             heartbeat_timeout=axis.heartbeat_timeout_s)
+        self.setup = AxisSetup(mode=o.MODE_NAMES[axis.mode], period=period, bitrate=bitrate,
                                heartbeat_ms=max(1, int(axis.heartbeat_timeout_s * 1000 / 3)),
                                rpdo_timeout_syncs=max(3, int(0.01 / period)),
                                sync_timeout_us=int(axis.sync_timeout_s * 1e6)
-                               or max(2000, int(20 * period * 1e6)))
+                               or max(2000, int(20 * period * 1e6)),
+                               sync_overflow=240 if self.drive.desc.has(o.SYNC_OVERFLOW) else 0,
+                               drive=self.drive, scaling=self._config_scaling(where))
         self.cia = Cia402Axis(self.master, self.setup)
         self.scaling: Scaling | None = None
         self.cx: CyclicExchange | None = None
+        self.pdo: PdoExchange | None = None
         self._emcy: list[str] = []
         self.master.emcy.on_emcy = self._on_emcy
 
@@ -80,9 +85,19 @@ class DriveLink:
                             feedback_timeout_ticks=cfg.loop.feedback_timeout_ticks,
                             saturation_ticks=ax.limits.saturation_ticks(period),
                             following_error_rad=ax.limits.following_error_rad)
-        return PdoExchange(fd, ax.node_id, self.cia.plan, self.scaling, side=ax.side,
-                           limits=limits, sync_overflow=self.setup.sync_overflow,
-                           sync_index=self.cx.sync_index, udp=udp)  # type: ignore[arg-type]
+        self.pdo = PdoExchange(fd, ax.node_id, self.cia.plan, self.scaling, side=ax.side,
+                               limits=limits, sync_overflow=self.setup.sync_overflow,
+                               sync_index=self.cx.sync_index, udp=udp,  # type: ignore[arg-type]
+                               mode=self.setup.mode)
+        return self.pdo
+
+    def _config_scaling(self, where: str) -> Scaling | None:
+        """The configuration's scaling, for the objects (0x608F, 0x6091, 0x6076) the drive
+        does not have (None when it cannot be stated: an encoder on the link side)."""
+        ax = self.axis
+        if ax.encoder.side != "motor":
+            return None
+        return Scaling(ax.encoder.counts_per_rev, ax.gear_ratio, ax.rated_torque_nm or 1.0)
 
     def dispatch(self, cob: int, data: bytes, stamp_ns: int) -> None:
         """A non-cyclic frame the servo thread received (SDO, EMCY, heartbeat, boot-up)."""
@@ -100,6 +115,15 @@ class DriveLink:
         if ax.rated_torque_nm and abs(ax.rated_torque_nm - s.rated_torque) > 1e-6:
             raise InputError(f"{src}: axes[{ax.name}].rated_torque_nm = {ax.rated_torque_nm:g} "
                              f"N*m, but the drive reports {s.rated_torque:g} N*m (0x6076)")
+
+    def _shutdown_rpdo1(self) -> list[int]:
+        """RPDO1 with the shutdown controlword, zero torques and offsets and the last
+        measured position as target."""
+        pos = int(self.pdo.feedback.position) if self.pdo is not None else \
+            (self.cx.feedback.position if self.cx is not None else 0)
+        values = {(o.CONTROLWORD, 0): CW_SHUTDOWN, (o.TARGET_POSITION, 0): pos,
+                  (o.IP_DATA, 1): pos, (o.MODES_OF_OPERATION, 0): int(self.setup.mode)}
+        return [values.get(x, 0) for x in self.cia.plan.rpdos[0].objects]
 
     def _on_emcy(self, ev) -> None:
         if ev.emcy.error_code:  # 0x0000 is "error reset / no error"
@@ -119,8 +143,9 @@ class DriveLink:
         """After the loop: leave the drive without torque and stop it (NMT stop)."""
         try:
             if self.cx is not None:
+                rpdo1 = self._shutdown_rpdo1()
                 for _ in range(3):
-                    self.cx.send_rpdo(1, CW_SHUTDOWN, 0)
+                    self.cx.send_rpdo(1, *rpdo1)
                     self.cx.sync()
                     time.sleep(self.setup.period)
             from servo_rt.canopen import frames as f

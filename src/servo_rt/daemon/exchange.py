@@ -1,7 +1,8 @@
 """One axis' cyclic CANopen exchange as the C core sees it (csrc/canio.c, canio_cdef.h).
 
-:class:`PdoExchange` owns the ``srt_canio`` of one drive: its TPDO layout (which objects,
-which types, which feedback fields), the RPDO1 COB-ID, the scaling (counts <-> rad, N*m <->
+:class:`PdoExchange` owns the ``srt_canio`` of one drive: its TPDO and RPDO layout (which
+objects, which types, which feedback fields or commanded values, from the PdoPlan that
+servo_rt.cia402.layout decided), the mode of operation, the scaling (counts <-> rad, N*m <->
 per mille of the rated torque, motor or link side) and the guards (feedback timeout,
 following error, saturation). The servo thread (csrc/servo.c, :mod:`servo_rt.daemon.servo`)
 runs it for every axis of every bus; ``srt_can_cycle`` runs it for one axis in one call
@@ -23,9 +24,8 @@ from typing import TYPE_CHECKING, Any
 import can
 
 from servo_rt.bus.sockets import UdpGroup
-from servo_rt.canopen.master import MAPPABLE, PdoPlan
+from servo_rt.canopen.master import PdoPlan, PdoSpec
 from servo_rt.canopen.od import DataType
-from servo_rt.canopen.pdo import pdo_cob_id
 from servo_rt.cia402 import objects as o
 from servo_rt.cia402.units import Scaling
 from servo_rt.core.ffi import check, ffi, lib
@@ -56,8 +56,18 @@ GUARD_NAMES = {
     lib.SRT_CAN_GUARD_FOLLOWING: "following-error", lib.SRT_CAN_GUARD_SATURATED:
     "torque-saturated", lib.SRT_CAN_GUARD_NAN: "torque-not-finite",
 }
-_WHERE = {1: "receive", 2: "wait for a TPDO", 3: "transmit RPDO1", 4: "transmit SYNC"}
-CST_RPDO1 = ((o.CONTROLWORD, 0), (o.TARGET_TORQUE, 0))
+#: what an RPDO object carries each tick (servo_rt.canopen.master.MAPPABLE names)
+RPDO_FIELD_CODE = {
+    "controlword": lib.SRT_CAN_R_CONTROLWORD, "target_torque": lib.SRT_CAN_R_TARGET_TORQUE,
+    "target_position": lib.SRT_CAN_R_TARGET_POSITION,
+    "target_velocity": lib.SRT_CAN_R_TARGET_VELOCITY,
+    "torque_offset": lib.SRT_CAN_R_TORQUE_OFFSET,
+    "velocity_offset": lib.SRT_CAN_R_VELOCITY_OFFSET,
+    "ip_position": lib.SRT_CAN_R_IP_POSITION, "mode_command": lib.SRT_CAN_R_MODE,
+}
+MODE_CODE = {o.Mode.IP: lib.SRT_CAN_MODE_IP, o.Mode.CSP: lib.SRT_CAN_MODE_CSP,
+             o.Mode.CSV: lib.SRT_CAN_MODE_CSV, o.Mode.CST: lib.SRT_CAN_MODE_CST}
+_WHERE = {1: "receive", 2: "wait for a TPDO", 3: "transmit an RPDO", 4: "transmit SYNC"}
 
 
 @dataclass(frozen=True)
@@ -79,42 +89,57 @@ class PdoExchange:
 
     def __init__(self, fd: int, node_id: int, plan: PdoPlan, scaling: Scaling, *,
                  side: str, limits: LoopLimits, sync_overflow: int = 0,
-                 sync_index: int = 0, udp: UdpGroup | None = None) -> None:
+                 sync_index: int = 0, udp: UdpGroup | None = None,
+                 mode: int = o.Mode.CST) -> None:
         if side not in ("motor", "link"):
             raise InputError(f"side: {side!r} must be 'motor' or 'link'")
-        if not plan.rpdos or plan.rpdos[0].objects != CST_RPDO1:
-            raise InputError("the servo thread sends the CST RPDO1 (controlword + target "
-                             f"torque); the plan maps {plan.rpdos[0].objects if plan.rpdos else ()}")
-        if len(plan.tpdos) > lib.SRT_CAN_MAX_TPDO:
-            raise InputError(f"the plan has {len(plan.tpdos)} TPDOs; the C exchange takes "
-                             f"{lib.SRT_CAN_MAX_TPDO}")
+        if not plan.rpdos or (o.CONTROLWORD, 0) not in plan.rpdos[0].objects:
+            raise InputError("the servo thread sends the controlword in RPDO1; the plan maps "
+                             f"{plan.rpdos[0].objects if plan.rpdos else ()}")
+        for kind, specs, cap in (("TPDO", plan.tpdos, lib.SRT_CAN_MAX_TPDO),
+                                 ("RPDO", plan.rpdos, lib.SRT_CAN_MAX_RPDO)):
+            if len(specs) > cap:
+                raise InputError(f"the plan has {len(specs)} {kind}s; the C exchange takes {cap}")
         self.io = ffi.new("srt_canio *")
         self.res = ffi.new("srt_can_result *")
         self.node_id = node_id
+        self.mode = o.Mode(mode)
         check("srt_canio_init", lib.srt_canio_init(self.io, fd, node_id))
         if udp is not None:
             addr = udp.address_bytes()
             check("srt_canio_set_udp", lib.srt_canio_set_udp(
                 self.io, udp.family, ffi.new("uint8_t[]", addr), len(addr), udp.port))
+        check("srt_canio_set_mode", lib.srt_canio_set_mode(self.io, MODE_CODE[self.mode]))
         self.period_s = limits.period_s
         for i, spec in enumerate(plan.tpdos):
-            types, fields = [], []
-            for obj in spec.objects:
-                dtype, name = MAPPABLE[obj]
-                if dtype not in TYPE_CODE:
-                    raise InputError(f"TPDO{i + 1}: {dtype.name} is not mappable in the C exchange")
-                types.append(TYPE_CODE[dtype])
-                fields.append(FIELD_CODE.get(name, lib.SRT_CAN_F_NONE))
+            types, fields = self._layout(f"TPDO{i + 1}", spec, FIELD_CODE, lib.SRT_CAN_F_NONE)
             check("srt_canio_add_tpdo", lib.srt_canio_add_tpdo(
-                self.io, pdo_cob_id("tpdo", i + 1, node_id), len(types),
-                ffi.new("uint8_t[]", types), ffi.new("uint8_t[]", fields)))
+                self.io, spec.cob("tpdo", i + 1, node_id), len(types), types, fields))
+        for i, spec in enumerate(plan.rpdos):
+            types, fields = self._layout(f"RPDO{i + 1}", spec, RPDO_FIELD_CODE,
+                                         lib.SRT_CAN_R_ZERO)
+            check("srt_canio_add_rpdo", lib.srt_canio_add_rpdo(
+                self.io, spec.cob("rpdo", i + 1, node_id), len(types), types, fields))
+        rpdo1_cob = plan.rpdos[0].cob("rpdo", 1, node_id)
         lim = limits
         check("srt_canio_configure", lib.srt_canio_configure(
-            self.io, pdo_cob_id("rpdo", 1, node_id), sync_overflow if sync_overflow >= 2 else 0,
+            self.io, rpdo1_cob, sync_overflow if sync_overflow >= 2 else 0,
             sync_index if sync_overflow >= 2 else 0, scaling.rad_per_count, scaling.gear_ratio,
             1 if side == "link" else 0, scaling.rated_torque, lim.period_s,
             round(lim.wait_s * 1e9), lim.feedback_timeout_ticks, lim.saturation_ticks,
             lim.following_error_rad))
+
+    @staticmethod
+    def _layout(name: str, spec: PdoSpec, codes: dict[str, int], none: int) -> tuple[Any, Any]:
+        """The C type and field codes of a PDO's objects (an object servo-rt does not know
+        is carried as 'none': ignored in a TPDO, sent as 0 in an RPDO)."""
+        types, fields = [], []
+        for dtype, obj_name in zip(spec.types, spec.names):
+            if dtype not in TYPE_CODE:
+                raise InputError(f"{name}: {dtype.name} is not mappable in the C exchange")
+            types.append(TYPE_CODE[dtype])
+            fields.append(codes.get(obj_name, none))
+        return ffi.new("uint8_t[]", types), ffi.new("uint8_t[]", fields)
 
     @property
     def feedback(self) -> Any:
