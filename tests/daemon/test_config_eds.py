@@ -118,6 +118,8 @@ def test_configured_pdos_and_sdo_writes_with_names(doc) -> None:
      "axes[0].sdo[0]: 0x6041:0 Statusword is ro in the EDS (not writable)"),
     ("csp-csv-cst", "csp", {"sdo": [{"index": 0x6060, "value": 300}]},
      "axes[0].sdo[0].value: 300 is out of INTEGER8's range -128..127 for 0x6060:0 Modes"),
+    ("pp-pv-ip", "ip", {"sdo": [{"index": 0x60C2, "subindex": 2, "value": 64}]},
+     "axes[0].sdo[0].value: 64 is outside -128..63, the EDS' limits of 0x60C2:2 Interpolation"),
     ("csp-csv-cst", "csp", {"sdo": [{"index": 0x6072, "value": "x"}]},
      "axes[0].sdo[0].value: 0x6072:0 Max torque is UNSIGNED16, got 'x'"),
     ("pp-pv-ip", "cst", {}, "axes[0].mode: 'cst', but"),

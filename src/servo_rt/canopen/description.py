@@ -40,6 +40,8 @@ class ObjectInfo:
     access: str
     pdo_mappable: bool
     default: object
+    low: float | None = None     # LowLimit / HighLimit of the EDS, if given
+    high: float | None = None
 
     @property
     def label(self) -> str:
@@ -178,7 +180,7 @@ def _info(var: ODVariable, index: int, sub: int) -> ObjectInfo:
             DataType.INTEGER16: 16, DataType.UNSIGNED16: 16, DataType.INTEGER32: 32,
             DataType.UNSIGNED32: 32, DataType.REAL32: 32}.get(dtype, 0)  # type: ignore[arg-type]
     return ObjectInfo(index, sub, str(var.name), dtype, bits, str(var.access_type),
-                      bool(var.pdo_mappable), var.default)
+                      bool(var.pdo_mappable), var.default, var.min, var.max)
 
 
 def load(path: str | Path | None, node_id: int = 1) -> DriveDescription:

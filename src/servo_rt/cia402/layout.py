@@ -177,6 +177,7 @@ def typed_value(info: ObjectInfo, value: float | str, where: str) -> float | str
     if t == DataType.REAL32:
         if isinstance(value, str) or not math.isfinite(value):
             raise InputError(f"{where}.value: {info.label} is REAL32, got {value!r}")
+        _in_limits(info, value, where)
         return float(value)
     if t is None or t not in INT_RANGE:
         raise InputError(f"{where}: {info.label} has a data type servo-rt cannot write")
@@ -186,7 +187,17 @@ def typed_value(info: ObjectInfo, value: float | str, where: str) -> float | str
     if not lo <= value <= hi:
         raise InputError(f"{where}.value: {value} is out of {t.name}'s range {lo}..{hi} for "
                          f"{info.label}")
+    _in_limits(info, value, where)
     return value
+
+
+def _in_limits(info: ObjectInfo, value: float, where: str) -> None:
+    if (info.low is not None and value < info.low) or (info.high is not None and
+                                                        value > info.high):
+        lo = "" if info.low is None else f"{info.low:g}"
+        hi = "" if info.high is None else f"{info.high:g}"
+        raise InputError(f"{where}.value: {value} is outside {lo}..{hi}, the EDS' limits of "
+                         f"{info.label}")
 
 
 def axis_drive(ax: AxisSection, where: str, period_s: float,
