@@ -48,3 +48,11 @@ int32_t srt_cia402_state(uint32_t statusword);
  * ENABLED, _SWITCHED_ON, _READY_TO_SWITCH_ON or _SWITCH_ON_DISABLED); from FAULT a fault
  * reset (bit 7 low first if `previous` had it high). Writes *cw; SRT_E_ARG for another goal. */
 int srt_cia402_controlword(int32_t state, int32_t goal, uint32_t previous, uint32_t *cw);
+
+/* Modes of operation (0x6060 / 0x6061) the simulated drive runs, and their 0x6502 bits */
+#define SRT_MODE_IP              7        /* interpolated position (0x60C1:1, 0x60C2) */
+#define SRT_MODE_CSP             8        /* cyclic synchronous position */
+#define SRT_MODE_CSV             9        /* cyclic synchronous velocity */
+#define SRT_MODE_CST             10       /* cyclic synchronous torque */
+#define SRT_CW_IP_ENABLE         0x0010   /* controlword bit 4 in IP: enable ip mode */
+#define SRT_SW_IP_ACTIVE         0x1000   /* statusword bit 12 in IP: ip mode active */

@@ -37,7 +37,6 @@
 #define ERR_REG_GENERIC 0x01u
 #define ERR_REG_COMMUNICATION 0x10u
 
-#define MODE_CSP 8
 
 _Static_assert(sizeof(pthread_t) <= sizeof(uint64_t), "pthread_t fits srt_drivecycle.thread");
 _Static_assert(sizeof(struct can_frame) == 16, "struct can_frame is 16 bytes (CAN_MTU)");
@@ -164,7 +163,9 @@ int srt_dc_init(srt_drivecycle *dc, int32_t fd, int32_t node_id)
     dc->max_torque = 3000;
     dc->qs_option = 2;
     dc->max_wait_ns = MAX_WAIT_NS;
-    return SRT_OK;
+    dc->modes_mask = (1u << (SRT_MODE_CSP - 1)) | (1u << (SRT_MODE_CST - 1));
+    const srt_dloop_gains g0 = {0.0, 0.0, 0.0};
+    return srt_dloop_init(&dc->loop, &g0, 0.0);
 }
 
 int srt_dc_set_udp(srt_drivecycle *dc, int32_t family, const uint8_t *addr, uint32_t addr_len,
@@ -343,7 +344,9 @@ static int torque_on(const srt_drivecycle *dc)
 static void update_statusword(srt_drivecycle *dc)
 {
     uint32_t extra = SW_REMOTE;
-    if (dc->state == SRT_DC_S_OPERATION_ENABLED) extra |= SW_FOLLOWS_COMMAND;
+    if (dc->state == SRT_DC_S_OPERATION_ENABLED
+        && (dc->obj_i[SRT_DC_O_MODES_DISPLAY] != SRT_MODE_IP || (dc->prev_cw & SRT_CW_IP_ENABLE)))
+        extra |= SW_FOLLOWS_COMMAND;     /* bit 12; in IP: ip mode active */
     if (dc->limited) extra |= SW_INTERNAL_LIMIT;
     dc->obj_i[SRT_DC_O_STATUSWORD] = (int64_t)(SW_VALUE[dc->state & 7] | extra);
 }
@@ -395,6 +398,7 @@ static void controlword(srt_drivecycle *dc, uint32_t cw)
     if (nw == SRT_DC_S_OPERATION_ENABLED && dc->state != nw) {
         dc->missed = 0;
         dc->sync_ref_ns = -1;
+        srt_dloop_reset(&dc->loop, dc->m_q);
     }
     dc->state = nw;
     update_statusword(dc);
@@ -405,21 +409,50 @@ static double permille_to_torque(const srt_drivecycle *dc, int64_t p)
     return (double)p * dc->rated_torque / 1000.0;
 }
 
+/* A mode of operation this drive runs and its 0x6502 lists. */
+static int mode_ok(const srt_drivecycle *dc, int64_t m)
+{
+    if (m != SRT_MODE_IP && m != SRT_MODE_CSP && m != SRT_MODE_CSV && m != SRT_MODE_CST)
+        return 0;
+    return (int)((dc->modes_mask >> (m - 1)) & 1u);
+}
+
+/* 0x6060 -> 0x6061 once the drive runs it: at a cycle boundary (SYNC) while the loops run,
+ * at once when the power stage is off. An unsupported mode (by RPDO) is not applied. */
+static void apply_mode(srt_drivecycle *dc)
+{
+    const int64_t want = dc->obj_i[SRT_DC_O_MODES];
+    if (want == dc->obj_i[SRT_DC_O_MODES_DISPLAY] || !mode_ok(dc, want)) return;
+    dc->obj_i[SRT_DC_O_MODES_DISPLAY] = want;
+    srt_dloop_reset(&dc->loop, dc->m_q);
+}
+
 static double torque_command(srt_drivecycle *dc)
 {
     dc->limited = 0;
     if (!torque_on(dc)) return 0.0;
-    const double offset = permille_to_torque(dc, dc->obj_i[SRT_DC_O_TORQUE_OFFSET]);
+    const double limit = permille_to_torque(dc, dc->max_torque);
     double tau;
     if (dc->state == SRT_DC_S_QUICK_STOP) {
         tau = -dc->kd * dc->m_v;
-    } else if (dc->obj_i[SRT_DC_O_MODES_DISPLAY] == MODE_CSP) {
-        const double q_t = (double)dc->obj_i[SRT_DC_O_TARGET_POSITION] * dc->rad_per_count;
-        tau = dc->kp * (q_t - dc->m_q) - dc->kd * dc->m_v + offset;
     } else {
-        tau = permille_to_torque(dc, dc->obj_i[SRT_DC_O_TARGET_TORQUE]) + offset;
+        const double rpc = dc->rad_per_count;
+        const srt_dloop_in in = {
+            .mode = (int32_t)dc->obj_i[SRT_DC_O_MODES_DISPLAY],
+            .ip_enable = (dc->prev_cw & SRT_CW_IP_ENABLE) != 0,
+            .q_t = (double)dc->obj_i[SRT_DC_O_TARGET_POSITION] * rpc,
+            .v_t = (double)dc->obj_i[SRT_DC_O_TARGET_VELOCITY] * rpc,
+            .tau_t = permille_to_torque(dc, dc->obj_i[SRT_DC_O_TARGET_TORQUE]),
+            .v_ff = (double)dc->obj_i[SRT_DC_O_VELOCITY_OFFSET] * rpc,
+            .tau_ff = permille_to_torque(dc, dc->obj_i[SRT_DC_O_TORQUE_OFFSET]),
+            .ip_x = (double)dc->obj_i[SRT_DC_O_IP_DATA] * rpc,
+            .ip_period = dc->ip_period,
+            .q = dc->m_q,
+            .v = dc->m_v,
+            .limit = limit,
+        };
+        tau = srt_dloop_torque(&dc->loop, &in, (double)dc->period_us * 1e-6);
     }
-    const double limit = permille_to_torque(dc, dc->max_torque);
     if (fabs(tau) > limit) {
         dc->limited = 1;
         tau = tau > 0 ? limit : -limit;
@@ -572,6 +605,7 @@ static void on_sync_tx(srt_drivecycle *dc, int64_t now, int32_t counter)
 static void on_sync_step(srt_drivecycle *dc)
 {
     const double dt = (double)dc->period_us * 1e-6;
+    apply_mode(dc);
     dc->torque = torque_command(dc);
     log_step(dc, dt);
     plant_step(dc, dc->torque, dt);
@@ -680,8 +714,11 @@ static void set_param(srt_drivecycle *dc, int32_t p, int64_t i, double f)
     case SRT_DC_P_SYNC_OVERFLOW: dc->sync_overflow = (uint32_t)i; break;
     case SRT_DC_P_SYNC_TIMEOUT_US: dc->sync_timeout_us = (uint32_t)i; break;
     case SRT_DC_P_RPDO_TIMEOUT: dc->rpdo_timeout = (uint32_t)i; break;
-    case SRT_DC_P_KP: dc->kp = f; break;
-    case SRT_DC_P_KD: dc->kd = f; break;
+    case SRT_DC_P_KP: dc->kp = dc->loop.g.kp = f; break;
+    case SRT_DC_P_KD: dc->kd = dc->loop.g.kd = f; break;
+    case SRT_DC_P_TN: dc->loop.g.tn = f; break;
+    case SRT_DC_P_IP_PERIOD: dc->ip_period = f; break;
+    case SRT_DC_P_MODES: dc->modes_mask = (uint32_t)i; break;
     case SRT_DC_P_QS_OPTION: dc->qs_option = (int32_t)i; break;
     case SRT_DC_P_MAX_TORQUE: dc->max_torque = (int32_t)i; break;
     case SRT_DC_P_RAD_PER_COUNT: dc->rad_per_count = f; break;
@@ -726,6 +763,7 @@ static void apply_commands(srt_drivecycle *dc)
             dc->missed = 0;
             dc->limited = 0;
             plant_reset(dc);
+            srt_dloop_reset(&dc->loop, dc->m_q);
             update_actuals(dc);
             break;
         case SRT_DC_C_NMT:
@@ -741,6 +779,7 @@ static void apply_commands(srt_drivecycle *dc)
         ++tail;
     }
     st_rel(&dc->cmd_tail, tail);
+    if (!torque_on(dc)) apply_mode(dc);
     update_statusword(dc);
 }
 

@@ -11,8 +11,9 @@
  *     in Operational apply the pending synchronous RPDOs, count a missing RPDO in Operation
  *     Enabled (fault 0x8250 after 0x2011 of them); quick stop completes below 1e-3 rad/s
  *     (options 1..4); statusword; the synchronous TPDOs (state at k * dt) go out AT ONCE;
- *     then the torque for [k dt, (k+1) dt) (CST / CSP / quick stop brake, offset, 0x6072
- *     limit), a telemetry record, one plant step of 0x1006, k + 1, the actual values.
+ *     then the mode of operation 0x6060 applied (0x6061 shows it from now on), the torque
+ *     for [k dt, (k+1) dt) (CST, or the drive's loops in CSP / CSV / IP, dloop_cdef.h;
+ *     quick stop brake; 0x6072 limit), a telemetry record, one plant step of 0x1006, k + 1, the actual values.
  *   RPDO (Operational): event-driven (type >= 254) applied at once, else kept for the next
  *     SYNC; shorter than its mapping: an EMCY 0x8210 event.
  *   NMT start / stop / pre-operational: applied at once (leaving Operational with torque on:
@@ -53,7 +54,10 @@
 #define SRT_DC_O_TORQUE_OFFSET   12  /* 0x60B2 i16 per mille */
 #define SRT_DC_O_LINK_Q          13  /* 0x2100:1 f32 rad */
 #define SRT_DC_O_LINK_ACC        14  /* 0x2100:2 f32 m/s^2 */
-#define SRT_DC_N_OBJ             15
+#define SRT_DC_O_TARGET_VELOCITY 15  /* 0x60FF i32 counts/s */
+#define SRT_DC_O_VELOCITY_OFFSET 16  /* 0x60B1 i32 counts/s */
+#define SRT_DC_O_IP_DATA         17  /* 0x60C1:1 i32 counts */
+#define SRT_DC_N_OBJ             18
 
 /* Parameters (Python-owned objects the cycle reads; srt_dc_cmd.arg). */
 #define SRT_DC_P_SYNC_COB        1   /* 0x1005 & 0x7FF */
@@ -67,6 +71,9 @@
 #define SRT_DC_P_MAX_TORQUE      9   /* 0x6072 per mille */
 #define SRT_DC_P_RAD_PER_COUNT   10  /* (f) 2 pi / (0x608F:1 / 0x608F:2) */
 #define SRT_DC_P_RATED_TORQUE    11  /* (f) 0x6076 / 1000, N*m */
+#define SRT_DC_P_TN              12  /* 0x2012:3 (f) s: velocity loop integral time */
+#define SRT_DC_P_IP_PERIOD       13  /* (f) s: 0x60C2 (0: one SYNC period) */
+#define SRT_DC_P_MODES           14  /* 0x6502 bits of the modes 0x6060 may select */
 
 /* CiA 402 states (servo_rt.cia402.statemachine.State, in its order). */
 #define SRT_DC_S_NOT_READY       0
@@ -199,8 +206,8 @@ typedef struct srt_dc_status {
     uint32_t prev_cw;
     int32_t limited;
     uint64_t k;
-    int64_t obj_i[15];
-    double obj_f[15];
+    int64_t obj_i[18];
+    double obj_f[18];
     double torque;
     double motor_q, motor_v, link_q, tip_acc, plant_tau;
     srt_dc_stats stats;
@@ -234,8 +241,8 @@ typedef struct srt_drivecycle {
     uint64_t k;
     double torque;
     double m_q, m_v, m_tau, m_link_q, m_tip;   /* the measurements after the last step */
-    int64_t obj_i[15];
-    double obj_f[15];
+    int64_t obj_i[18];
+    double obj_f[18];
     srt_dc_stats stats;
     /* seqlock of the published status */
     uint32_t seq;
@@ -260,6 +267,11 @@ typedef struct srt_drivecycle {
     /* raw echo mode (benchmark baseline): answer each SYNC with this COB-ID at once */
     uint32_t echo_cob;      /* 0: off */
     int32_t in_group;       /* served by an srt_dc_group: srt_dc_start / srt_dc_service refused */
+    /* the drive's own loops (dloop_cdef.h): CSP, CSV, IP */
+    uint32_t modes_mask;    /* 0x6502 bits: the modes of operation 0x6060 may select */
+    int32_t _pad3;
+    double ip_period;       /* s, 0x60C2 (0: one SYNC period) */
+    srt_dloop loop;
 } srt_drivecycle;
 
 /* Several nodes on one fd (a multi-axis drive, servo-rt plant with [[nodes]]): ONE thread reads

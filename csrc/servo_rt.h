@@ -17,6 +17,7 @@
 #include "udpmc_cdef.h"
 #include "canio_cdef.h"
 #include "servo_cdef.h"
+#include "dloop_cdef.h"
 #include "drivecycle_cdef.h"
 
 #endif

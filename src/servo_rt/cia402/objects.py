@@ -18,7 +18,8 @@ SYNC_OVERFLOW = 0x1019
 
 SYNC_TIMEOUT = 0x2010           # manufacturer: SYNC loss after this many us without SYNC (0 off)
 RPDO_TIMEOUT = 0x2011           # manufacturer: RPDO timeout after this many SYNCs without RPDO (0 off)
-CSP_GAINS = 0x2012              # manufacturer: 1 kp N*m/rad, 2 kd N*m*s/rad (motor side)
+CSP_GAINS = 0x2012              # manufacturer: the drive's loops, motor side: 1 kp N*m/rad,
+                                # 2 kd N*m*s/rad, 3 Tn s (csrc/dloop_cdef.h)
 LINK_STATE = 0x2100             # manufacturer: 1 link position rad, 2 link-tip acceleration m/s^2
 
 ERROR_CODE = 0x603F
@@ -36,13 +37,26 @@ TORQUE_ACTUAL = 0x6077          # per mille of rated torque
 TARGET_POSITION = 0x607A        # counts, motor side
 ENCODER_RESOLUTION = 0x608F     # 1 encoder increments, 2 motor revolutions
 GEAR_RATIO = 0x6091             # 1 motor revolutions, 2 shaft revolutions
+VELOCITY_OFFSET = 0x60B1        # counts/s, motor side
 TORQUE_OFFSET = 0x60B2          # per mille of rated torque
+IP_DATA = 0x60C1                # 1: interpolation data record, counts, motor side
+IP_PERIOD = 0x60C2              # 1 value, 2 index: period = value * 10^index s
+TARGET_VELOCITY = 0x60FF        # counts/s, motor side
 SUPPORTED_MODES = 0x6502
 
 
 class Mode(IntEnum):
+    IP = 7        # interpolated position (0x60C1:1 per SYNC, 0x60C2 period; drive's loops)
     CSP = 8       # cyclic synchronous position (drive closes the loop; torque offset 0x60B2)
+    CSV = 9       # cyclic synchronous velocity (drive's velocity loop; offsets 0x60B1/0x60B2)
     CST = 10      # cyclic synchronous torque (servo-rt computes PID + feed-forward)
 
 
-SUPPORTED_MODES_BITS = (1 << 7) | (1 << 9)   # CSP, CST
+def mode_bit(mode: int) -> int:
+    """The 0x6502 bit of a mode of operation (CiA 402: bit mode - 1 for modes 1..10)."""
+    return 1 << (mode - 1)
+
+
+#: the modes the simulated drive runs (servo_rt.drive; csrc/dloop_cdef.h)
+SIMULATED_MODES = (Mode.IP, Mode.CSP, Mode.CSV, Mode.CST)
+SUPPORTED_MODES_BITS = sum(mode_bit(m) for m in SIMULATED_MODES)

@@ -32,9 +32,8 @@ from servo_rt.canopen.pdo import COB_ID_INVALID, split_entry
 from servo_rt.cia402 import objects as o
 from servo_rt.cia402.statemachine import State
 from servo_rt.core.ffi import check, ffi, lib
-from servo_rt.drive.od import N_RPDO, N_TPDO
 from servo_rt.drive.plant_port import PlantPort, RigidInertia
-from servo_rt.drive.sim import Frame, SimulatedDrive, StepRecord
+from servo_rt.drive.sim import Frame, SimulatedDrive, StepRecord, ip_period_s
 from servo_rt.errors import InputError
 
 log = logging.getLogger(__name__)
@@ -58,6 +57,9 @@ C_OBJECTS: dict[tuple[int, int], int] = {
     (o.TORQUE_OFFSET, 0): lib.SRT_DC_O_TORQUE_OFFSET,
     (o.LINK_STATE, 1): lib.SRT_DC_O_LINK_Q,
     (o.LINK_STATE, 2): lib.SRT_DC_O_LINK_ACC,
+    (o.TARGET_VELOCITY, 0): lib.SRT_DC_O_TARGET_VELOCITY,
+    (o.VELOCITY_OFFSET, 0): lib.SRT_DC_O_VELOCITY_OFFSET,
+    (o.IP_DATA, 1): lib.SRT_DC_O_IP_DATA,
 }
 _FLOAT_OBJECTS = {lib.SRT_DC_O_LINK_Q, lib.SRT_DC_O_LINK_ACC}
 
@@ -317,7 +319,7 @@ class CSimulatedDrive(SimulatedDrive):
     def _pull(self) -> Any:
         """The C side's status; its objects copied into the dictionary."""
         s = self.cyc.snapshot()
-        for (index, sub), code in C_OBJECTS.items():
+        for (index, sub), code in self._c_objects.items():
             var = self.od.var(index, sub)
             var.value = float(s.obj_f[code]) if code in _FLOAT_OBJECTS else int(s.obj_i[code])  # type: ignore[assignment]
         self.state = STATES[s.state]
@@ -331,12 +333,17 @@ class CSimulatedDrive(SimulatedDrive):
             setattr(self.stats, name, int(getattr(st, name)))
         return s
 
+    @property
+    def _c_objects(self) -> dict[tuple[int, int], int]:
+        """The C side's objects this dictionary has (a device of --eds may lack some)."""
+        return {k: c for k, c in C_OBJECTS.items() if k in self.od}
+
     def _objects(self) -> dict[int, Value]:
-        return {code: self.od.get(i, s) for (i, s), code in C_OBJECTS.items()}
+        return {code: self.od.get(i, s) for (i, s), code in self._c_objects.items()}
 
     def _push_objects(self, before: dict[int, Value] | None) -> None:
         """Send the C side the objects that differ from ``before`` (all if None)."""
-        for (index, sub), code in C_OBJECTS.items():
+        for (index, sub), code in self._c_objects.items():
             v = self.od.get(index, sub)
             if before is not None and before[code] == v:
                 continue
@@ -349,17 +356,20 @@ class CSimulatedDrive(SimulatedDrive):
 
     def _push_config(self, force: bool = False) -> None:
         """Parameters and PDO layouts the cycle reads, where they changed (or all)."""
-        g = self.od.get
+        g = self.opt
         sc = self.scaling
         P = lib
         params: list[tuple[int, int, float]] = [
             (P.SRT_DC_P_SYNC_COB, int(g(o.COB_ID_SYNC)) & 0x7FF, 0.0),
-            (P.SRT_DC_P_PERIOD_US, int(g(o.COMM_CYCLE_PERIOD)), 0.0),
+            (P.SRT_DC_P_PERIOD_US, self.period_us, 0.0),
             (P.SRT_DC_P_SYNC_OVERFLOW, int(g(o.SYNC_OVERFLOW)), 0.0),
             (P.SRT_DC_P_SYNC_TIMEOUT_US, int(g(o.SYNC_TIMEOUT)), 0.0),
             (P.SRT_DC_P_RPDO_TIMEOUT, int(g(o.RPDO_TIMEOUT)), 0.0),
             (P.SRT_DC_P_KP, 0, float(g(o.CSP_GAINS, 1))),
             (P.SRT_DC_P_KD, 0, float(g(o.CSP_GAINS, 2))),
+            (P.SRT_DC_P_TN, 0, float(g(o.CSP_GAINS, 3))),
+            (P.SRT_DC_P_IP_PERIOD, 0, ip_period_s(self)),
+            (P.SRT_DC_P_MODES, self.supported_modes, 0.0),
             (P.SRT_DC_P_QS_OPTION, int(g(o.QUICK_STOP_OPTION)), 0.0),
             (P.SRT_DC_P_MAX_TORQUE, int(g(o.MAX_TORQUE)), 0.0),
             (P.SRT_DC_P_RAD_PER_COUNT, 0, sc.rad_per_count),
@@ -370,8 +380,8 @@ class CSimulatedDrive(SimulatedDrive):
             if force or self._pushed.get(key) != (iv, fv):
                 self.cyc.command(P.SRT_DC_C_PARAM, code, iv, fv)
                 self._pushed[key] = (iv, fv)
-        for tx, comm0, map0, n_pdo in ((False, 0x1400, 0x1600, N_RPDO),
-                                       (True, 0x1800, 0x1A00, N_TPDO)):
+        for tx, comm0, map0, n_pdo in ((False, 0x1400, 0x1600, self.n_rpdo),
+                                       (True, 0x1800, 0x1A00, self.n_tpdo)):
             for n in range(n_pdo):
                 layout = self._layout(comm0 + n, map0 + n)
                 pkey = ("pdo", tx, n)
@@ -391,6 +401,9 @@ class CSimulatedDrive(SimulatedDrive):
         return cob & 0x7FF, not cob & COB_ID_INVALID, int(self.od.get(comm, 2)), entries
 
     # ------------------------------------------------------------------ overrides
+    def _apply_mode(self) -> None:
+        """The C side applies 0x6060 (csrc/drivecycle.c apply_mode)."""
+
     def _on_controlword_sdo(self, var: Variable, value: Value) -> None:
         if self.cycle is not None:
             self.cyc.command(lib.SRT_DC_C_CONTROLWORD, i=int(value))  # type: ignore[call-overload]
@@ -470,7 +483,7 @@ class CSimulatedDrive(SimulatedDrive):
                                     int(r.position_counts)))
 
     def next_deadline(self, now: float) -> float:
-        hb_ms = int(self.od.get(o.PRODUCER_HEARTBEAT))
+        hb_ms = int(self.opt(o.PRODUCER_HEARTBEAT))
         t = now + 0.05
         if hb_ms and self._last_hb is not None:
             t = min(t, self._last_hb + hb_ms * 1e-3)

@@ -16,6 +16,7 @@ dataclass defaults below are the bare drive of the unit tests and the shipped ED
     rpdo_timeout_syncs = 20      # 0x2011 (0: off)
     csp_kp = 2.0                 # 0x2012:1, N*m/rad motor side
     csp_kd = 0.02                # 0x2012:2, N*m*s/rad motor side
+    csp_tn = 0.0                 # 0x2012:3, s: velocity loop integral time (0: none)
     serial = 1                   # 0x1018:4
 
     [plant]
@@ -57,6 +58,7 @@ _LIMITS: dict[str, tuple[float, float]] = {
     "rpdo_timeout_syncs": (0, 65535),
     "csp_kp": (0.0, 1e6),
     "csp_kd": (0.0, 1e6),
+    "csp_tn": (0.0, 1e3),
     "serial": (0, 2**32 - 1),
 }
 
@@ -74,7 +76,9 @@ class DriveConfig:
     rpdo_timeout_syncs: int = 20
     csp_kp: float = 2.0
     csp_kd: float = 0.02
+    csp_tn: float = 0.0
     serial: int = 1
+    eds: str = ""                # servo-rt plant --eds: the dictionary of this EDS ("": ours)
     plant: Mapping[str, Any] = field(default_factory=lambda: {"model": "rigid"})
 
     @classmethod
@@ -105,7 +109,7 @@ def drive_kwargs(drive: Mapping[str, Any], where: str, table: str) -> dict[str, 
     """The checked :class:`DriveConfig` fields of a ``[drive]`` table (``table``: its path in
     the file, ``drive`` or ``nodes[2].drive``, for the messages)."""
     kwargs: dict[str, Any] = {}
-    names = {f.name: f for f in fields(DriveConfig) if f.name != "plant"}
+    names = {f.name: f for f in fields(DriveConfig) if f.name not in ("plant", "eds")}
     for key, value in drive.items():
         if key not in names:
             raise unknown_key(where, f"{table}.{key}", names)

@@ -1,6 +1,8 @@
 """The simulated drive's object dictionary (and thereby its shipped EDS)."""
 from __future__ import annotations
 
+from typing import Any
+
 from servo_rt.canopen.eds import DeviceInfo
 from servo_rt.canopen.od import DataType as T
 from servo_rt.canopen.od import ObjectDictionary, Variable
@@ -16,7 +18,8 @@ N_RPDO = 2
 N_TPDO = 3
 
 DEVICE_INFO = DeviceInfo("servo-rt", VENDOR_ID, DEVICE_NAME, PRODUCT_CODE, REVISION,
-                         N_RPDO, N_TPDO, "CiA 402 servo drive (CST, CSP) simulated by servo-rt")
+                         N_RPDO, N_TPDO,
+                         "CiA 402 servo drive (CST, CSP, CSV, IP) simulated by servo-rt")
 
 # Default PDO mappings (index, sub), CiA 402-style.
 DEFAULT_TPDO: tuple[tuple[tuple[int, int], ...], ...] = (
@@ -83,9 +86,11 @@ def build_od(node_id: int, cfg: DriveConfig) -> ObjectDictionary:
                   cfg.sync_timeout_us, unit="us"))
     od.add_var(_v(o.RPDO_TIMEOUT, 0, "RPDO timeout in SYNC cycles", T.UNSIGNED16, "rw",
                   cfg.rpdo_timeout_syncs))
-    od.add_record(o.CSP_GAINS, "CSP position loop gains", [
+    od.add_record(o.CSP_GAINS, "Drive position/velocity loop gains", [
         _v(o.CSP_GAINS, 1, "kp (N*m/rad, motor side)", T.REAL32, "rw", cfg.csp_kp, low=0.0),
         _v(o.CSP_GAINS, 2, "kd (N*m*s/rad, motor side)", T.REAL32, "rw", cfg.csp_kd, low=0.0),
+        _v(o.CSP_GAINS, 3, "Tn velocity integral time (s)", T.REAL32, "rw", cfg.csp_tn,
+           low=0.0),
     ])
     od.add_record(o.LINK_STATE, "Link state (analysis)", [
         _v(o.LINK_STATE, 1, "Link position (rad, link side)", T.REAL32, "ro", 0.0,
@@ -125,8 +130,20 @@ def build_od(node_id: int, cfg: DriveConfig) -> ObjectDictionary:
         _v(o.GEAR_RATIO, 1, "Motor revolutions", T.UNSIGNED32, "ro", cfg.gear_motor_revs),
         _v(o.GEAR_RATIO, 2, "Shaft revolutions", T.UNSIGNED32, "ro", cfg.gear_shaft_revs),
     ], kind="ARRAY")
+    od.add_var(_v(o.VELOCITY_OFFSET, 0, "Velocity offset", T.INTEGER32, "rw", 0,
+                  pdo_mappable=True, unit="counts/s"))
     od.add_var(_v(o.TORQUE_OFFSET, 0, "Torque offset", T.INTEGER16, "rw", 0, pdo_mappable=True,
                   unit="per mille"))
+    od.add_record(o.IP_DATA, "Interpolation data record", [
+        _v(o.IP_DATA, 1, "Interpolation data record 1", T.INTEGER32, "rw", 0, pdo_mappable=True,
+           unit="counts"),
+    ], kind="ARRAY")
+    od.add_record(o.IP_PERIOD, "Interpolation time period", [
+        _v(o.IP_PERIOD, 1, "Interpolation time period value", T.UNSIGNED8, "rw", 0),
+        _v(o.IP_PERIOD, 2, "Interpolation time index", T.INTEGER8, "rw", -3, low=-6, high=0),
+    ])
+    od.add_var(_v(o.TARGET_VELOCITY, 0, "Target velocity", T.INTEGER32, "rw", 0,
+                  pdo_mappable=True, unit="counts/s"))
     od.add_var(_v(o.SUPPORTED_MODES, 0, "Supported drive modes", T.UNSIGNED32, "ro",
                   o.SUPPORTED_MODES_BITS))
     _finish_mappings(od)
@@ -158,3 +175,74 @@ def eds_text() -> str:
     from servo_rt.canopen.eds import write_eds
 
     return write_eds(build_od(1, DriveConfig()), DEVICE_INFO, "servo_rt_drive.eds")
+
+
+def pdo_counts(od: ObjectDictionary) -> tuple[int, int]:
+    """(RPDOs, TPDOs) of a dictionary: the consecutive 0x1400 + n / 0x1800 + n records that
+    have their mapping record (at most 4 each, what the C drive cycle serves)."""
+    def count(comm: int, mapping: int) -> int:
+        n = 0
+        while n < 4 and comm + n in od.objects and mapping + n in od.objects:
+            n += 1
+        return n
+
+    return count(0x1400, 0x1600), count(0x1800, 0x1A00)
+
+
+def make_od(node_id: int, cfg: DriveConfig) -> ObjectDictionary:
+    """The drive's dictionary: ours (:func:`build_od`), or that of ``cfg.eds``."""
+    return od_from_eds(cfg.eds, node_id) if cfg.eds else build_od(node_id, cfg)
+
+
+_ACCESS = {"ro": "ro", "wo": "wo", "rw": "rw", "rwr": "rw", "rww": "rw", "const": "const"}
+
+
+def od_from_eds(path: str, node_id: int) -> ObjectDictionary:
+    """The dictionary of an EDS/DCF (``servo-rt plant --eds``): every object of the file with
+    its type, access, limits, PDO mapping flag and default ($NODEID resolved). Objects of a
+    type the drive does not model (64-bit, DOMAIN, ...) are left out: an SDO request for one
+    is answered with abort 0x06020000 like any other missing object."""
+    import canopen
+    from canopen.objectdictionary import ODArray, ODRecord
+
+    from servo_rt.errors import InputError
+
+    try:
+        src = canopen.objectdictionary.import_od(path, node_id)
+    except (OSError, ValueError, KeyError) as exc:
+        raise InputError(f"{path}: not a readable EDS/DCF: {exc}") from None
+    known = {int(t) for t in T}
+    od = ObjectDictionary()
+
+    def conv(v: Any) -> Variable | None:
+        if v.data_type not in known:
+            return None
+        dtype = T(v.data_type)
+        default: object = v.default if v.default is not None else (
+            "" if dtype == T.VISIBLE_STRING else 0)
+        if dtype == T.REAL32:
+            default = float(default)  # type: ignore[arg-type]
+        elif dtype != T.VISIBLE_STRING:
+            default = int(default)  # type: ignore[call-overload]
+        return _v(v.index, v.subindex, v.name, dtype, _ACCESS.get(v.access_type, "rw"), default,
+                  low=v.min, high=v.max, pdo_mappable=bool(v.pdo_mappable))
+
+    for index in sorted(src.indices):
+        obj = src[index]
+        if isinstance(obj, (ODRecord, ODArray)):
+            subs = [x for x in (conv(s) for k, s in sorted(obj.subindices.items()) if k)
+                    if x is not None]
+            if not subs:
+                continue
+            top = obj.subindices.get(0)
+            rec = od.add_record(index, obj.name, subs,
+                                "ARRAY" if isinstance(obj, ODArray) else "RECORD",
+                                _ACCESS.get(top.access_type, "ro") if top is not None else "ro")
+            if top is not None and top.default is not None:
+                rec.subs[0].default = rec.subs[0].value = int(top.default)
+                rec.subs[0].high = max(s.sub for s in subs)
+        else:
+            var = conv(obj)
+            if var is not None:
+                od.add_var(var)
+    return od

@@ -26,8 +26,9 @@ from servo_rt.cia402.statemachine import (
     statusword_for,
 )
 from servo_rt.cia402.units import Scaling
+from servo_rt.core.ffi import ffi, lib
 from servo_rt.drive.config import DriveConfig
-from servo_rt.drive.od import N_RPDO, N_TPDO, build_od
+from servo_rt.drive.od import make_od, pdo_counts
 from servo_rt.drive.plant_port import Measurements, PlantPort
 
 Frame = tuple[int, bytes]
@@ -85,7 +86,9 @@ class SimulatedDrive:
 
     def __post_init__(self) -> None:
         f.check_node_id(self.node_id)
-        self.od: ObjectDictionary = build_od(self.node_id, self.cfg)
+        self.od: ObjectDictionary = make_od(self.node_id, self.cfg)
+        self.n_rpdo, self.n_tpdo = pdo_counts(self.od)
+        self._fallback = fallback_values(self.cfg)
         self.sdo = SdoServer(self.od)
         self.nmt = f.NmtState.BOOTUP
         self.state = State.NOT_READY_TO_SWITCH_ON
@@ -102,13 +105,41 @@ class SimulatedDrive:
         self._torque = 0.0
         self._limited = False
         self._meas: Measurements = self.plant.reset()
+        self._loop = ffi.new("srt_dloop *")    # the drive's loops (csrc/dloop_cdef.h)
+        self._loop_in = ffi.new("srt_dloop_in *")
+        gains = ffi.new("srt_dloop_gains *")
+        if lib.srt_dloop_init(self._loop, gains, 0.0) != lib.SRT_OK:
+            raise ValueError("srt_dloop_init")
         self._install_hooks()
         self.fault_reason = ""
 
     # ------------------------------------------------------------------ set-up
+    def opt(self, index: int, sub: int = 0) -> Value:
+        """An object the drive reads that its dictionary may lack (a device of ``--eds``
+        without it): the object's value, else the configuration's (:func:`fallback_values`)."""
+        if (index, sub) in self.od:
+            return self.od.get(index, sub)
+        return self._fallback.get((index, sub), 0)
+
+    def set_opt(self, index: int, sub: int, value: Value) -> None:
+        """Set an object if the dictionary has it."""
+        if (index, sub) in self.od:
+            self.od.set(index, sub, value)
+
+    @property
+    def period_us(self) -> int:
+        """The physics step per SYNC: 0x1006 in us, the configuration's period_us while 0x1006
+        is 0 (a device whose EDS leaves it unset until the master writes it)."""
+        return int(self.od.get(o.COMM_CYCLE_PERIOD)) or self.cfg.period_us
+
+    @property
+    def supported_modes(self) -> int:
+        """0x6502 bits of the modes 0x6060 may select: the dictionary's that this drive runs."""
+        return int(self.opt(o.SUPPORTED_MODES)) & o.SUPPORTED_MODES_BITS
+
     @property
     def scaling(self) -> Scaling:
-        g = self.od.get
+        g = self.opt
         return Scaling.from_objects(int(g(o.ENCODER_RESOLUTION, 1)), int(g(o.ENCODER_RESOLUTION, 2)),
                                     int(g(o.GEAR_RATIO, 1)), int(g(o.GEAR_RATIO, 2)),
                                     int(g(o.MOTOR_RATED_TORQUE)))
@@ -117,10 +148,11 @@ class SimulatedDrive:
         od = self.od
         od.var(o.MODES_OF_OPERATION).hook = self._on_mode
         od.var(o.CONTROLWORD).hook = self._on_controlword_sdo
-        od.var(o.PRODUCER_HEARTBEAT).hook = self._on_heartbeat_time
-        for n in range(N_RPDO):
+        if (o.PRODUCER_HEARTBEAT, 0) in od:
+            od.var(o.PRODUCER_HEARTBEAT).hook = self._on_heartbeat_time
+        for n in range(self.n_rpdo):
             self._pdo_hooks(0x1400 + n, 0x1600 + n, rx=True)
-        for n in range(N_TPDO):
+        for n in range(self.n_tpdo):
             self._pdo_hooks(0x1800 + n, 0x1A00 + n, rx=False)
 
     def _pdo_hooks(self, comm: int, mapping: int, rx: bool) -> None:
@@ -168,8 +200,9 @@ class SimulatedDrive:
         od.var(comm, 1).hook = cob_hook
         od.var(comm, 2).hook = type_hook
         od.var(mapping, 0).hook = count_hook
-        for s in range(1, 9):
-            od.var(mapping, s).hook = entry_hook
+        for s in od.objects[mapping].subs:
+            if s:
+                od.var(mapping, s).hook = entry_hook
 
     def _build_pdos(self) -> None:
         def build(comm: int, mapping: int) -> _Pdo:
@@ -180,14 +213,29 @@ class SimulatedDrive:
             return _Pdo(cob & 0x7FF, not cob & COB_ID_INVALID, int(self.od.get(comm, 2)),
                         layout.struct, [self.od.var(i, s) for i, s, _ in entries])
 
-        self._rpdos = [build(0x1400 + n, 0x1600 + n) for n in range(N_RPDO)]
-        self._tpdos = [build(0x1800 + n, 0x1A00 + n) for n in range(N_TPDO)]
+        self._rpdos = [build(0x1400 + n, 0x1600 + n) for n in range(self.n_rpdo)]
+        self._tpdos = [build(0x1800 + n, 0x1A00 + n) for n in range(self.n_tpdo)]
         self._by_cob = {p.cob_id: p for p in self._rpdos if p.valid}
 
     def _on_mode(self, var: Variable, value: Value) -> None:
-        if int(value) not in (o.Mode.CSP, o.Mode.CST):  # type: ignore[call-overload]
-            raise SdoAbortError(f.SdoAbort.INVALID_VALUE, f"mode {value} (supported: 8, 10)")
-        self.od.set(o.MODES_DISPLAY, 0, int(value))  # type: ignore[call-overload]
+        mode = int(value)  # type: ignore[call-overload]
+        if not 1 <= mode <= 10 or not self.supported_modes & o.mode_bit(mode):
+            ok = [m for m in range(1, 11) if self.supported_modes & o.mode_bit(m)]
+            raise SdoAbortError(f.SdoAbort.INVALID_VALUE,
+                                f"mode {value} (supported: {', '.join(map(str, ok))})")
+        var.value = mode
+        if not self._torque_on:
+            self._apply_mode()
+
+    def _apply_mode(self) -> None:
+        """0x6060 -> 0x6061 once the drive runs it (csrc/drivecycle.c apply_mode): at a SYNC
+        while the loops run, at once with the power stage off."""
+        want = int(self.od.get(o.MODES_OF_OPERATION))
+        if want == int(self.od.get(o.MODES_DISPLAY)) or not 1 <= want <= 10 \
+                or not self.supported_modes & o.mode_bit(want):
+            return
+        self.od.set(o.MODES_DISPLAY, 0, want)
+        lib.srt_dloop_reset(self._loop, self._meas.motor_q)
 
     def _on_controlword_sdo(self, var: Variable, value: Value) -> None:
         self._controlword(int(value))  # type: ignore[call-overload]
@@ -314,6 +362,7 @@ class SimulatedDrive:
         if new == State.OPERATION_ENABLED and self.state != new:
             self._missed = 0
             self._sync_ref = None        # the SYNC watchdog starts with the next poll
+            lib.srt_dloop_reset(self._loop, self._meas.motor_q)
         self.state = new
         self._update_statusword()
 
@@ -347,8 +396,10 @@ class SimulatedDrive:
 
     def _update_statusword(self) -> None:
         extra = int(SW.REMOTE)
-        if self.state == State.OPERATION_ENABLED:
-            extra |= SW.FOLLOWS_COMMAND
+        if self.state == State.OPERATION_ENABLED and (
+                int(self.od.get(o.MODES_DISPLAY)) != o.Mode.IP
+                or self._prev_cw & lib.SRT_CW_IP_ENABLE):
+            extra |= SW.FOLLOWS_COMMAND          # bit 12; in IP: ip mode active
         if self._limited:
             extra |= SW.INTERNAL_LIMIT
         self.od.set(o.STATUSWORD, 0, statusword_for(self.state, extra))
@@ -358,8 +409,8 @@ class SimulatedDrive:
         self.od.set(o.POSITION_ACTUAL, 0, sc.motor_rad_to_counts(m.motor_q))
         self.od.set(o.VELOCITY_ACTUAL, 0, sc.motor_rad_s_to_counts_per_s(m.motor_v))
         self.od.set(o.TORQUE_ACTUAL, 0, sc.torque_to_permille(m.torque))
-        self.od.set(o.LINK_STATE, 1, float(m.link_q))
-        self.od.set(o.LINK_STATE, 2, float(m.link_tip_acc))
+        self.set_opt(o.LINK_STATE, 1, float(m.link_q))
+        self.set_opt(o.LINK_STATE, 2, float(m.link_tip_acc))
         self._update_statusword()
 
     def _apply_rpdo(self, pdo: _Pdo, data: bytes) -> None:
@@ -375,20 +426,30 @@ class SimulatedDrive:
 
     def _torque_command(self) -> float:
         """Motor torque (N*m) for the next period from mode, state and targets."""
-        sc, g = self.scaling, self.od.get
+        sc, g = self.scaling, self.opt
         self._limited = False
         if not self._torque_on:
             return 0.0
-        offset = sc.permille_to_torque(int(g(o.TORQUE_OFFSET)))
+        limit = sc.permille_to_torque(int(g(o.MAX_TORQUE)))
         if self.state == State.QUICK_STOP_ACTIVE:
             tau = -float(g(o.CSP_GAINS, 2)) * self._meas.motor_v   # brake on the kd gain
-        elif int(g(o.MODES_DISPLAY)) == o.Mode.CSP:
-            q_t = sc.counts_to_motor_rad(int(g(o.TARGET_POSITION)))
-            tau = (float(g(o.CSP_GAINS, 1)) * (q_t - self._meas.motor_q)
-                   - float(g(o.CSP_GAINS, 2)) * self._meas.motor_v + offset)
         else:
-            tau = sc.permille_to_torque(int(g(o.TARGET_TORQUE))) + offset
-        limit = sc.permille_to_torque(int(g(o.MAX_TORQUE)))
+            gains = self._loop.g
+            gains.kp, gains.kd, gains.tn = (float(g(o.CSP_GAINS, s)) for s in (1, 2, 3))
+            rpc = sc.rad_per_count
+            x = self._loop_in
+            x.mode = int(g(o.MODES_DISPLAY))
+            x.ip_enable = int(bool(self._prev_cw & lib.SRT_CW_IP_ENABLE))
+            x.q_t = int(g(o.TARGET_POSITION)) * rpc
+            x.v_t = int(g(o.TARGET_VELOCITY)) * rpc
+            x.tau_t = sc.permille_to_torque(int(g(o.TARGET_TORQUE)))
+            x.v_ff = int(g(o.VELOCITY_OFFSET)) * rpc
+            x.tau_ff = sc.permille_to_torque(int(g(o.TORQUE_OFFSET)))
+            x.ip_x = int(g(o.IP_DATA, 1)) * rpc
+            x.ip_period = ip_period_s(self)
+            x.q, x.v, x.limit = self._meas.motor_q, self._meas.motor_v, limit
+            tau = float(lib.srt_dloop_torque(self._loop, x,
+                                             self.period_us * 1e-6))
         if abs(tau) > limit:
             self._limited = True
             tau = limit if tau > 0 else -limit
@@ -398,12 +459,12 @@ class SimulatedDrive:
     def _catch_up(self, counter: int | None) -> None:
         """SYNCs lost on the way (UDP) show as a gap in the SYNC counter (0x1019 >= 2): the
         physics still advances one period per SYNC the master sent, with the torque held."""
-        overflow = int(self.od.get(o.SYNC_OVERFLOW))
+        overflow = int(self.opt(o.SYNC_OVERFLOW))
         last, self._last_counter = self._last_counter, counter
         if counter is None or last is None or overflow < 2:
             return
         missing = (counter - last - 1) % overflow
-        dt = int(self.od.get(o.COMM_CYCLE_PERIOD)) * 1e-6
+        dt = self.period_us * 1e-6
         for _ in range(missing):
             self.stats.syncs_lost += 1
             self._log_step(dt)
@@ -439,7 +500,7 @@ class SimulatedDrive:
                 else:
                     self._missed += 1
                     self.stats.rpdo_missed += 1
-                    limit = int(self.od.get(o.RPDO_TIMEOUT))
+                    limit = int(self.opt(o.RPDO_TIMEOUT))
                     if limit and self._missed > limit:
                         self._fault(f.EMCY_RPDO_TIMEOUT, f"no RPDO for {self._missed} SYNCs")
         if self.state == State.QUICK_STOP_ACTIVE and abs(self._meas.motor_v) < 1e-3 \
@@ -453,7 +514,8 @@ class SimulatedDrive:
                     out.append((pdo.cob_id, pdo.layout.pack(*[v.value for v in pdo.vars])))
                     self.stats.tpdo_sent += 1
         # Step the physics exactly one communication cycle period.
-        dt = int(self.od.get(o.COMM_CYCLE_PERIOD)) * 1e-6
+        dt = self.period_us * 1e-6
+        self._apply_mode()
         self._torque = self._torque_command()
         self._log_step(dt)
         self._meas = self.plant.step(self._torque, dt)
@@ -466,7 +528,7 @@ class SimulatedDrive:
         """The heartbeat frame if one is due (0x1017), else nothing."""
         if self.nmt == f.NmtState.BOOTUP:
             return []
-        hb_ms = int(self.od.get(o.PRODUCER_HEARTBEAT))
+        hb_ms = int(self.opt(o.PRODUCER_HEARTBEAT))
         if hb_ms and (self._last_hb is None or now - self._last_hb >= hb_ms * 1e-3):
             self._last_hb = now
             return [(f.COB_HEARTBEAT + self.node_id, f.encode_heartbeat(self.nmt))]
@@ -477,7 +539,7 @@ class SimulatedDrive:
         if self.nmt == f.NmtState.BOOTUP:
             return []
         out = self.heartbeat_due(now)
-        timeout_us = int(self.od.get(o.SYNC_TIMEOUT))
+        timeout_us = int(self.opt(o.SYNC_TIMEOUT))
         if timeout_us and self._torque_on and self.nmt == f.NmtState.OPERATIONAL:
             if self._sync_ref is None:
                 self._sync_ref = now
@@ -488,11 +550,30 @@ class SimulatedDrive:
 
     def next_deadline(self, now: float) -> float:
         """Latest time the process should call poll() again (s, same clock as now)."""
-        hb_ms = int(self.od.get(o.PRODUCER_HEARTBEAT))
+        hb_ms = int(self.opt(o.PRODUCER_HEARTBEAT))
         t = now + 0.05
         if hb_ms and self._last_hb is not None:
             t = min(t, self._last_hb + hb_ms * 1e-3)
-        timeout_us = int(self.od.get(o.SYNC_TIMEOUT))
+        timeout_us = int(self.opt(o.SYNC_TIMEOUT))
         if timeout_us and self._torque_on:
             t = min(t, now + timeout_us * 1e-6 / 4)
         return max(t, now)
+
+
+def fallback_values(cfg: DriveConfig) -> dict[tuple[int, int], Value]:
+    """What the drive uses for an object its dictionary lacks (``--eds`` of a device without
+    the manufacturer objects or the scaling objects): the configuration's value."""
+    return {
+        (o.SYNC_TIMEOUT, 0): cfg.sync_timeout_us, (o.RPDO_TIMEOUT, 0): cfg.rpdo_timeout_syncs,
+        (o.CSP_GAINS, 1): cfg.csp_kp, (o.CSP_GAINS, 2): cfg.csp_kd, (o.CSP_GAINS, 3): cfg.csp_tn,
+        (o.ENCODER_RESOLUTION, 1): cfg.encoder_counts, (o.ENCODER_RESOLUTION, 2): 1,
+        (o.GEAR_RATIO, 1): cfg.gear_motor_revs, (o.GEAR_RATIO, 2): cfg.gear_shaft_revs,
+        (o.MOTOR_RATED_TORQUE, 0): cfg.rated_torque_mNm,
+        (o.MAX_TORQUE, 0): cfg.max_torque_permille, (o.QUICK_STOP_OPTION, 0): 2,
+        (o.SUPPORTED_MODES, 0): o.SUPPORTED_MODES_BITS, (o.MODES_DISPLAY, 0): o.Mode.CST,
+    }
+
+
+def ip_period_s(drive: SimulatedDrive) -> float:
+    """0x60C2 in s (value * 10^index; 0: one SYNC period)."""
+    return float(int(drive.opt(o.IP_PERIOD, 1)) * 10.0 ** int(drive.opt(o.IP_PERIOD, 2)))
