@@ -491,6 +491,7 @@ static void apply_rpdo(srt_drivecycle *dc, const srt_dc_pdo *p, const uint8_t *d
         else if (e->obj < SRT_DC_N_OBJ) dc->obj_i[e->obj] = v;
     }
     if (cw >= 0) controlword(dc, (uint32_t)cw);
+    if (!torque_on(dc)) apply_mode(dc);
     dc->fresh_rpdo = 1;
 }
 

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
 
 import can
@@ -32,6 +33,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
                    "tables for several nodes (a robot, e.g. servo_rt/data/robot6-plant.toml; "
                    "docs/plant.md) (default: servo_rt/data/plant-sim.toml, the drive of "
                    "servo-rt run's example axis-sim.toml)")
+    p.add_argument("--eds", metavar="FILE",
+                   help="impersonate another device: expose the object dictionary of this "
+                   "EDS/DCF (what it has is answered, what it lacks aborts 0x06020000; PDOs, "
+                   "mappable objects and the supported modes 0x6502 as it says; docs/plant.md)")
     p.add_argument("--bus", type=int, metavar="N",
                    help="serve the [[nodes]] with bus = N (one process per bus; needed when "
                    "the file's nodes are on several buses)")
@@ -67,6 +72,13 @@ def run(args: argparse.Namespace) -> int:
     path = args.config or str(example_plant_config_path())
     pf = PlantFile.load(input_file("--config" if args.config else "", path), args.node_id)
     nodes = make_node_plants(pf, pf.on_bus(args.bus))
+    if args.eds:
+        from servo_rt.drive.od import check_eds
+
+        eds = input_file("--eds", args.eds)
+        for n in nodes:
+            check_eds(str(eds), n.node_id)
+            n.cfg = dataclasses.replace(n.cfg, eds=str(eds))
     if args.interface is not None and args.interface not in can.VALID_INTERFACES:
         raise InputError(f"--interface: {args.interface!r} is not a python-can interface"
                          f"{did_you_mean(args.interface, can.VALID_INTERFACES)}")

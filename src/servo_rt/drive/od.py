@@ -246,3 +246,22 @@ def od_from_eds(path: str, node_id: int) -> ObjectDictionary:
             if var is not None:
                 od.add_var(var)
     return od
+
+
+def check_eds(path: str, node_id: int) -> ObjectDictionary:
+    """The dictionary of ``path`` if the simulated drive can run it: the objects of its cyclic
+    path present (one line naming the file and the missing object otherwise)."""
+    from servo_rt.errors import InputError
+
+    od = od_from_eds(path, node_id)
+    need = [(o.DEVICE_TYPE, 0), (o.COB_ID_SYNC, 0), (o.COMM_CYCLE_PERIOD, 0), (o.COB_ID_EMCY, 0),
+            (o.ERROR_REGISTER, 0), (o.ERROR_CODE, 0), (o.CONTROLWORD, 0), (o.STATUSWORD, 0),
+            (o.MODES_OF_OPERATION, 0), (o.MODES_DISPLAY, 0), (o.POSITION_ACTUAL, 0),
+            (o.VELOCITY_ACTUAL, 0), (o.TORQUE_ACTUAL, 0)]
+    for index, sub in need:
+        if (index, sub) not in od:
+            raise InputError(f"{path}: 0x{index:04X}:{sub}: the simulated drive needs this "
+                             "object (its cyclic path reads or writes it)")
+    if pdo_counts(od) == (0, 0):
+        raise InputError(f"{path}: no PDO (0x1400/0x1600, 0x1800/0x1A00 records)")
+    return od

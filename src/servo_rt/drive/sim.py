@@ -422,6 +422,8 @@ class SimulatedDrive:
         for var, value in zip(pdo.vars, values):
             if var.index == o.CONTROLWORD:
                 self._controlword(int(value))
+        if not self._torque_on:
+            self._apply_mode()
         self._fresh_rpdo = True
 
     def _torque_command(self) -> float:
