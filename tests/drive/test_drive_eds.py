@@ -8,6 +8,7 @@ import struct
 import subprocess
 import sys
 from importlib.resources import files
+from pathlib import Path
 from typing import Any
 
 import canopen
@@ -122,9 +123,10 @@ def test_a_device_without_scaling_objects_reports_in_the_configured_counts() -> 
 
 def test_plant_cli_rejects_an_eds_it_cannot_run(tmp_path: Any) -> None:
     bad = tmp_path / "bad.eds"
-    text = open(EDS["pp-pv-ip"]).read().replace("[6041]", "[6041x]")
+    text = Path(EDS["pp-pv-ip"]).read_text().replace("[6041]", "[6041x]")
     bad.write_text(text)
     r = subprocess.run([sys.executable, "-m", "servo_rt.cli.main", "plant", "--eds", str(bad),
-                        "--interface", "virtual"], capture_output=True, text=True, timeout=60)
+                        "--interface", "virtual"], check=False, capture_output=True,
+                       text=True, timeout=60)
     assert r.returncode == 2 and "Traceback" not in r.stderr
     assert "0x6041:0" in r.stderr and str(bad) in r.stderr
