@@ -45,7 +45,7 @@ int srt_canio_init(srt_canio *io, int32_t fd, int32_t node_id)
     io->fb.link_q = NAN;
     io->fb.link_acc = NAN;
     io->ferr_limit = INFINITY;
-    io->mode = SRT_CAN_MODE_CST;
+    io->mode = SRT_MODE_CST;
     return SRT_OK;
 }
 
@@ -136,13 +136,16 @@ int srt_canio_add_rpdo(srt_canio *io, uint32_t cob_id, uint32_t n, const uint8_t
     return rc;
 }
 
-int srt_canio_set_mode(srt_canio *io, int32_t mode)
+int srt_canio_set_mode(srt_canio *io, int32_t mode, double csv_gain)
 {
-    if (!io || io->configured) return SRT_E_ARG;
-    if (mode != SRT_CAN_MODE_IP && mode != SRT_CAN_MODE_CSP && mode != SRT_CAN_MODE_CSV &&
-        mode != SRT_CAN_MODE_CST)
+    if (!io || io->configured || !(isfinite(csv_gain) && csv_gain >= 0.0)) return SRT_E_ARG;
+    if (mode != SRT_MODE_IP && mode != SRT_MODE_CSP && mode != SRT_MODE_CSV &&
+        mode != SRT_MODE_CST)
         return SRT_E_ARG;
     io->mode = mode;
+    io->csv_gain = csv_gain;
+    /* IP: controlword bit 4 (enable ip mode) while ticking: the drive interpolates then */
+    io->cw_run = (uint16_t)(SRT_CWV_ENABLE_OPERATION | (mode == SRT_MODE_IP ? SRT_CW_IP_ENABLE : 0));
     return SRT_OK;
 }
 
@@ -524,13 +527,16 @@ static int32_t sat_i32(double x)
 
 /* CSP/CSV/IP: the reference in the drive's units (counts, counts/s, motor side; the
  * position the PID would compare with, so the deflection compensation is kept) and the
- * feed-forward as torque offset. GUARD_NAN when one is not finite. */
-static int32_t reference_values(const srt_canio *io, const srt_tick_out *tick,
+ * feed-forward as torque offset; in CSV the velocity corrected by the following error of a
+ * fresh measurement. GUARD_NAN when one is not finite. */
+static int32_t reference_values(const srt_canio *io, const srt_tick_out *tick, int stale,
                                 srt_can_result *res)
 {
     const double to_motor = io->link_side ? io->gear_ratio : 1.0;
     const double q = tick->q_cmp * to_motor / io->rad_per_count;
-    const double v = tick->ref.v * to_motor / io->rad_per_count;
+    double v_axis = tick->ref.v;
+    if (io->mode == SRT_MODE_CSV && !stale) v_axis += io->csv_gain * tick->error;
+    const double v = v_axis * to_motor / io->rad_per_count;
     if (!isfinite(q) || !isfinite(v)) return SRT_CAN_GUARD_NAN;
     if (srt_canio_permille(io, tick->tau_ff, &res->offset_permille) < 0) return SRT_CAN_GUARD_NAN;
     res->target_counts = sat_i32(q);
@@ -616,11 +622,11 @@ void srt_canio_step(srt_canio *io, srt_axis *ax, srt_tick_out *tick, double t, i
                 } else {
                     io->saturated = 0;
                 }
-                if (!guard && io->mode == SRT_CAN_MODE_CST &&
+                if (!guard && io->mode == SRT_MODE_CST &&
                     srt_canio_permille(io, tick->tau, &permille) < 0)
                     guard = SRT_CAN_GUARD_NAN;
-                if (!guard && io->mode != SRT_CAN_MODE_CST)
-                    guard = reference_values(io, tick, res);
+                if (!guard && io->mode != SRT_MODE_CST)
+                    guard = reference_values(io, tick, stale, res);
                 if (!guard) cw = io->cw_run;
             }
         }

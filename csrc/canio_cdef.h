@@ -20,7 +20,8 @@
  *      the mode (srt_canio_set_mode): CST the torque (PID + feed-forward); CSP/CSV/IP the
  *      reference (target position, target velocity, 0x60C1:1 in counts and counts/s, motor
  *      side) and the feed-forward as torque offset (per mille) and reference velocity as
- *      velocity offset -- the drive closes the loops.
+ *      velocity offset -- the drive closes the loops (in CSV the position loop is ours:
+ *      target velocity = reference velocity + csv_gain * following error).
  * Torque goes out as zero with io->cw_fault when a guard trips in this tick (feedback lost,
  * drive fault bit, tick error, following error, torque saturated too long, non-finite torque);
  * as zero with `cw_idle` when not ticking. The caller does the rest of the bookkeeping.
@@ -75,12 +76,6 @@
 #define SRT_CAN_R_VELOCITY_OFFSET 6    /* counts/s, motor side: the reference velocity (CSP) */
 #define SRT_CAN_R_IP_POSITION     7    /* counts, motor side: the reference (IP, 0x60C1:1) */
 #define SRT_CAN_R_MODE            8    /* the mode of operation (0x6060) */
-
-/* Modes of operation (0x6060 values) the exchange drives. */
-#define SRT_CAN_MODE_IP   7
-#define SRT_CAN_MODE_CSP  8
-#define SRT_CAN_MODE_CSV  9
-#define SRT_CAN_MODE_CST 10
 
 /* Why zero torque with cw_fault went out this tick (srt_can_result.guard). */
 #define SRT_CAN_GUARD_NONE         0
@@ -150,13 +145,16 @@ typedef struct srt_canio {
     srt_can_pdo tpdo[4];
     uint32_t n_rpdo;
     srt_can_pdo rpdo[4];        /* default: RPDO1 = controlword u16 @0, target torque i16 @2 */
-    int32_t mode;               /* SRT_CAN_MODE_* (default CST) */
+    int32_t mode;               /* SRT_MODE_*, cia402_cdef.h (default CST) */
+    double csv_gain;            /* 1/s, CSV: target velocity = reference velocity + csv_gain *
+                                 * following error (the position loop around the drive's) */
     /* RPDO1's COB-ID and SYNC */
     uint32_t rpdo_cob;
     uint32_t sync_overflow;     /* 0: SYNC without counter, else 2..240 */
     uint32_t sync_index;        /* next counter - 1 (0..overflow-1) */
     uint16_t cw_fault;          /* controlword sent when a guard trips (shutdown, 0x0006) */
-    uint16_t cw_run;            /* controlword sent while ticking (enable operation, 0x000F) */
+    uint16_t cw_run;            /* controlword sent while ticking (enable operation 0x000F;
+                                 * IP: 0x001F, bit 4 enables the interpolation) */
     /* scaling: position = counts * rad_per_count [/ gear_ratio if link_side];
      * per mille = [tau / gear_ratio if link_side] * 1000 / rated_torque, to nearest (ties to
      * even), saturated to int16 */
@@ -228,8 +226,9 @@ int srt_canio_add_tpdo(srt_canio *io, uint32_t cob_id, uint32_t n, const uint8_t
  * packed in order (<= 8 bytes). Before srt_canio_configure; none: the CST RPDO1. */
 int srt_canio_add_rpdo(srt_canio *io, uint32_t cob_id, uint32_t n, const uint8_t *types,
                        const uint8_t *fields);
-/* The mode of operation (SRT_CAN_MODE_*) the RPDO values follow. Before configure. */
-int srt_canio_set_mode(srt_canio *io, int32_t mode);
+/* The mode of operation (SRT_MODE_*, cia402_cdef.h) the RPDO values follow, and in CSV the
+ * position loop's gain (1/s, >= 0; unused in the other modes). Before configure. */
+int srt_canio_set_mode(srt_canio *io, int32_t mode, double csv_gain);
 /* Switch the fd to python-can's udp_multicast datagrams sent to group `addr` (family 4:
  * 4 bytes, family 6: 16 bytes, network order) and `port` (1..65535). */
 int srt_canio_set_udp(srt_canio *io, int32_t family, const uint8_t *addr, uint32_t addr_len,

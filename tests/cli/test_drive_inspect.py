@@ -71,6 +71,7 @@ def drive():  # type: ignore[no-untyped-def]
 
 def test_live_node_by_sdo(capsys, drive: VirtualDrive) -> None:
     # the EDS of another device: the answers are the node's own (identity, missing objects)
+    del drive.drive.od.objects[0x60B1]                      # this node has no velocity offset
     rc, out, err = inspect(capsys, "--eds", EDS["csp-csv-cst"], "--interface", "virtual",
                            "--channel", drive.channel, "--node-id", "1")
     assert rc == 0, err
@@ -78,7 +79,7 @@ def test_live_node_by_sdo(capsys, drive: VirtualDrive) -> None:
     assert "device:          servo-rt simulated harmonic drive" in out
     assert "  no   0x60B1:0  reference velocity in CSP" in out      # the EDS has it, the node not
     assert "  yes  0x60B2:0  feed-forward in CSP/CSV/IP" in out
-    assert "modes 0x6502:    csp, cst" in out                        # the node's 0x6502
+    assert "modes 0x6502:    ip, csp, csv, cst" in out               # the node's 0x6502
     rc, _, err = inspect(capsys, "--interface", "virtual", "--channel", drive.channel,
                          "--node-id", "9", "--timeout", "0.6")
     assert rc == 2 and err.count("\n") == 1

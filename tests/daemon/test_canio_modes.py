@@ -39,9 +39,11 @@ def pair() -> Iterator[Pair]:
     p.close()
 
 
-def exchange(pair: Pair, mode: o.Mode, side: str = "motor") -> PdoExchange:
+def exchange(pair: Pair, mode: o.Mode, side: str = "motor",
+             csv_gain: float = 0.0) -> PdoExchange:
     return PdoExchange(pair.c.fileno(), NODE, PLANS[mode], SCALING, side=side,
-                       limits=LoopLimits(period_s=PERIOD), sync_overflow=0, mode=mode)
+                       limits=LoopLimits(period_s=PERIOD), sync_overflow=0, mode=mode,
+                       csv_gain_per_s=csv_gain)
 
 
 def moving_axis(q0: float) -> Axis:
@@ -86,10 +88,12 @@ def test_csp_sends_the_reference_and_the_feed_forward_as_offsets(pair: Pair, sid
 
 
 def test_csv_sends_the_reference_velocity_and_ip_the_reference_position(pair: Pair) -> None:
-    ex = exchange(pair, o.Mode.CSV)
+    gain = 40.0                                             # 1/s
+    ex = exchange(pair, o.Mode.CSV, csv_gain=gain)
     ax = moving_axis(0.0)
     engage_and_move(pair, ex, ax, 0)
-    vel = SCALING.motor_rad_s_to_counts_per_s(ax.out.ref.v)
+    assert abs(ax.out.error) > 1e-3                         # the drive lags (it did not move)
+    vel = SCALING.motor_rad_s_to_counts_per_s(ax.out.ref.v + gain * ax.out.error)
     tq = SCALING.torque_to_permille(ax.out.tau_ff)
     assert pair.sent() == [(0x201, struct.pack("<Hi", 0x000F, vel)),
                            (0x301, struct.pack("<h", tq)), (0x080, b"")]
@@ -100,7 +104,8 @@ def test_csv_sends_the_reference_velocity_and_ip_the_reference_position(pair: Pa
         engage_and_move(pair2, ex, ax, 0)
         pos = SCALING.motor_rad_to_counts(ax.out.q_cmp)
         tq = SCALING.torque_to_permille(ax.out.tau_ff)
-        assert pair2.sent() == [(0x201, struct.pack("<Hih", 0x000F, pos, tq)), (0x080, b"")]
+        # IP: controlword bit 4 (enable ip mode) while ticking
+        assert pair2.sent() == [(0x201, struct.pack("<Hih", 0x001F, pos, tq)), (0x080, b"")]
     finally:
         pair2.close()
 
@@ -123,8 +128,9 @@ def test_a_mode_the_exchange_does_not_drive_is_refused(pair: Pair) -> None:
 
     io = ffi.new("srt_canio *")
     assert lib.srt_canio_init(io, pair.c.fileno(), 1) == 0
-    assert lib.srt_canio_set_mode(io, 1) == lib.SRT_E_ARG          # profile position
-    assert lib.srt_canio_set_mode(io, 8) == 0
+    assert lib.srt_canio_set_mode(io, 1, 0.0) == lib.SRT_E_ARG     # profile position
+    assert lib.srt_canio_set_mode(io, 9, -1.0) == lib.SRT_E_ARG    # a negative gain
+    assert lib.srt_canio_set_mode(io, 8, 0.0) == 0
     f32 = ffi.new("uint8_t[]", [lib.SRT_CAN_T_F32])
     fld = ffi.new("uint8_t[]", [lib.SRT_CAN_R_TARGET_TORQUE])
     assert lib.srt_canio_add_rpdo(io, 0x201, 1, f32, fld) == lib.SRT_E_ARG   # no REAL32 out

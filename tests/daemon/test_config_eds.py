@@ -51,7 +51,7 @@ def test_default_configuration_keeps_todays_plan(doc) -> None:
     assert (ax.eds, ax.sdo, ax.pdo) == ("", (), None)
     drive = axis_drive(ax, "axes[0]", cfg.loop.period_s)
     assert drive.desc.bundled and drive.plan == default_plan(o.Mode.CST, 2)
-    assert drive.ip_period is None                      # the simulated drive has no 0x60C2
+    assert drive.ip_period == (5, -4)                   # 0x60C2 = 0.5 ms, written at boot
 
 
 def test_relative_eds_is_found_beside_the_config_file(doc, tmp_path: Path) -> None:

@@ -170,6 +170,8 @@ class AxisSection:
     eds: str = ""                       # EDS/DCF of the drive (resolved path); "": the bundled one
     sdo: tuple[SdoWrite, ...] = ()      # [[axes.sdo]] writes at boot, in order
     pdo: PdoSection | None = None       # [axes.pdo]; None: derived from the EDS and the mode
+    csv_position_gain_per_s: float = 30.0   # 1/s, CSV: target velocity = reference velocity +
+                                            # this * following error (our position loop)
 
     def counts_to_rad(self, counts: float) -> float:
         """Encoder counts -> axis-side angle (rad)."""
@@ -597,9 +599,10 @@ def _axis(t: _Table) -> AxisSection:
         eds = str(Path(t.src).parent / eds) if t.src not in ("config", "") else eds
     sdo = _sdo(t)
     pdo = _pdo(t.table("pdo", required=False, known=KEYS_PDO))
+    csv_gain = t.number("csv_position_gain_per_s", 30.0, ge=0.0, le=1e4)
     t.finish()
     return AxisSection(name, node_id, mode, side, gear, enc, pid, ff, lim, rated, hb, sync_to,
-                       bus, group, eds, sdo, pdo)
+                       bus, group, eds, sdo, pdo, csv_gain)
 
 
 def _control(t: _Table | None) -> ControlSection:

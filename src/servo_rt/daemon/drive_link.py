@@ -88,7 +88,8 @@ class DriveLink:
         self.pdo = PdoExchange(fd, ax.node_id, self.cia.plan, self.scaling, side=ax.side,
                                limits=limits, sync_overflow=self.setup.sync_overflow,
                                sync_index=self.cx.sync_index, udp=udp,  # type: ignore[arg-type]
-                               mode=self.setup.mode)
+                               mode=self.setup.mode,
+                               csv_gain_per_s=ax.csv_position_gain_per_s)
         return self.pdo
 
     def _config_scaling(self, where: str) -> Scaling | None:

@@ -65,8 +65,8 @@ RPDO_FIELD_CODE = {
     "velocity_offset": lib.SRT_CAN_R_VELOCITY_OFFSET,
     "ip_position": lib.SRT_CAN_R_IP_POSITION, "mode_command": lib.SRT_CAN_R_MODE,
 }
-MODE_CODE = {o.Mode.IP: lib.SRT_CAN_MODE_IP, o.Mode.CSP: lib.SRT_CAN_MODE_CSP,
-             o.Mode.CSV: lib.SRT_CAN_MODE_CSV, o.Mode.CST: lib.SRT_CAN_MODE_CST}
+MODE_CODE = {o.Mode.IP: lib.SRT_MODE_IP, o.Mode.CSP: lib.SRT_MODE_CSP,
+             o.Mode.CSV: lib.SRT_MODE_CSV, o.Mode.CST: lib.SRT_MODE_CST}
 _WHERE = {1: "receive", 2: "wait for a TPDO", 3: "transmit an RPDO", 4: "transmit SYNC"}
 
 
@@ -90,7 +90,7 @@ class PdoExchange:
     def __init__(self, fd: int, node_id: int, plan: PdoPlan, scaling: Scaling, *,
                  side: str, limits: LoopLimits, sync_overflow: int = 0,
                  sync_index: int = 0, udp: UdpGroup | None = None,
-                 mode: int = o.Mode.CST) -> None:
+                 mode: int = o.Mode.CST, csv_gain_per_s: float = 0.0) -> None:
         if side not in ("motor", "link"):
             raise InputError(f"side: {side!r} must be 'motor' or 'link'")
         if not plan.rpdos or (o.CONTROLWORD, 0) not in plan.rpdos[0].objects:
@@ -109,7 +109,8 @@ class PdoExchange:
             addr = udp.address_bytes()
             check("srt_canio_set_udp", lib.srt_canio_set_udp(
                 self.io, udp.family, ffi.new("uint8_t[]", addr), len(addr), udp.port))
-        check("srt_canio_set_mode", lib.srt_canio_set_mode(self.io, MODE_CODE[self.mode]))
+        check("srt_canio_set_mode", lib.srt_canio_set_mode(self.io, MODE_CODE[self.mode],
+                                                           csv_gain_per_s))
         self.period_s = limits.period_s
         for i, spec in enumerate(plan.tpdos):
             types, fields = self._layout(f"TPDO{i + 1}", spec, FIELD_CODE, lib.SRT_CAN_F_NONE)

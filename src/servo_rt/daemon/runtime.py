@@ -379,9 +379,10 @@ class Daemon:
                 b = self.cfg.bus_of(al.joint.cfg)
                 raise InputError(f"drive {al.joint.cfg.node_id} ({al.joint.name}) on "
                                  f"{b.interface}:{b.channel}: {exc}") from None
-            log.info("drive %d (%s) booted: %d counts/rev, gear %g, rated torque %g N*m",
-                     al.joint.cfg.node_id, al.joint.name, scaling.counts_per_rev,
-                     scaling.gear_ratio, scaling.rated_torque)
+            log.info("drive %d (%s) booted in %s (%s): %d counts/rev, gear %g, rated torque "
+                     "%g N*m", al.joint.cfg.node_id, al.joint.name, al.joint.cfg.mode,
+                     al.link.drive.desc.name, scaling.counts_per_rev, scaling.gear_ratio,
+                     scaling.rated_torque)
         servo = self.servo = ServoThread(ServoSettings(
             period_s=lp.period_s, overrun=lp.overrun, rt_priority=lp.rt_priority, cpu=lp.cpu,
             mlockall=lp.mlockall, overrun_fault_after=lp.overrun_fault_after,
