@@ -39,19 +39,15 @@ from .daemon_helpers import (
     axis_config,
     retry_stalls,
 )
+from .test_daemon_netns import LOCKSTEP  # in lockstep: a VM stall is a late tick, no fault
 
 _ok, _why = netns_available()
 pytestmark = [pytest.mark.netns, pytest.mark.skipif(not _ok, reason=_why)]
 
 EDS_DIR = Path(str(files("servo_rt.data") / "eds"))
-PERIOD = 0.0005
 MOVE_Q, MOVE_T = 20.0, 1.0          # rad (motor side), s
 HOLD_S = 0.6                        # s held after the move before the check
 POS_TOL_COUNTS = 5                  # final position, drive log (measured: within 1 count)
-# the scenario runs in lockstep like tests/e2e/test_daemon_netns.py (a VM stall is a late
-# tick, not a fault)
-LOCKSTEP = {"loop": {"tpdo_wait": 16.0, "overrun": "catch-up", "overrun_fault_after": 0},
-            "axes": {"heartbeat_timeout_s": 1.0, "sync_timeout_s": 1.0}}
 
 
 @dataclass
