@@ -56,12 +56,13 @@ def drive() -> Any:
 
 
 def boot(tmp_path: Path, drive: VirtualDrive, *, node_id: int = 1, eds: str = "",
-         sdo: tuple[SdoWrite, ...] = ()) -> str:
+         sdo: tuple[SdoWrite, ...] = (), mode: str = "cst") -> str:
     cfg = load_config(str(example_config_path()))
     cfg = replace(cfg, buses=(replace(cfg.bus, interface="virtual", channel=drive.channel),),
                   loop=replace(cfg.loop, rt_priority=0, mlockall=False, exchange="python"),
                   control=replace(cfg.control, socket=str(tmp_path / "ctl.sock")))
-    cfg = replace(cfg, axes=(replace(cfg.axes[0], node_id=node_id, eds=eds, sdo=sdo),))
+    ax = replace(cfg.axes[0], node_id=node_id, eds=eds, sdo=sdo, mode=mode)
+    cfg = replace(cfg, axes=(ax if mode == "cst" else replace(ax, pid=None),))
     bus = drive.client_bus()
     d = Daemon(cfg, bus)
     try:
@@ -113,6 +114,13 @@ def test_no_sdo_answer(tmp_path: Path, drive: VirtualDrive) -> None:
     drive.drive.sdo.handle = lambda data: None             # boots, then never answers an SDO
     msg = boot(tmp_path, drive)
     assert re.search(r"node 1: 0x1000:0 Device type: no answer reading it \(SDO timeout: ", msg), msg
+
+
+def test_mode_not_confirmed(tmp_path: Path, drive: VirtualDrive) -> None:
+    drive.drive._apply_mode = lambda: None                 # takes 0x6060, never shows it
+    msg = boot(tmp_path, drive, mode="csp")
+    assert msg.endswith("node 1: 0x6061:0 Modes of operation display: the drive shows mode 10, "
+                        "not 8, 1 s after 0x6060:0 Modes of operation = 8"), msg
 
 
 def test_no_node(tmp_path: Path, drive: VirtualDrive) -> None:
