@@ -149,3 +149,51 @@ def test_boot_configure_and_move(tmp_path: Path, name: str, mode: str,
     assert f"booted in {mode} ({DriveDescription(eds).name})" in data["daemon"], data["daemon"]
     assert abs(err_counts) <= POS_TOL_COUNTS, err_counts
     assert drv["state"][-1] in ("READY_TO_SWITCH_ON", "SWITCH_ON_DISABLED", "SWITCHED_ON")
+
+
+@pytest.mark.parametrize("name", ["csp-csv-cst", "pp-pv-ip", "four-pdo-noscale"])
+def test_the_inspected_block_runs_as_is(tmp_path: Path, name: str) -> None:
+    """``servo-rt drive inspect --toml`` against the live node, then ``servo-rt run --config``
+    on that output unchanged: it boots, enables and holds, and stops on SIGTERM."""
+    eds = str(EDS_DIR / f"{name}.eds")
+
+    def scenario(attempt: int) -> dict[str, Any]:
+        with NetNamespace() as ns:
+            r = start_rig(ns, tmp_path / f"try{attempt}", eds)
+            try:
+                r.start_plant()
+                out = ns.run([SERVO_RT, "drive", "inspect", "--eds", eds, "--interface",
+                              "udp_multicast", "--channel", CHANNEL, "--node-id", "1",
+                              "--timeout", "6", "--toml"],
+                             capture_output=True, text=True, timeout=120)
+                assert out.returncode == 0, out.stdout + out.stderr
+                r.config.write_text(out.stdout)
+                r.socket = Path(tomllib.loads(out.stdout)["control"]["socket"])
+                d_out = open(r.tmp / "daemon.out", "wb")  # noqa: SIM115 (closed in close())
+                r._files.append(d_out)
+                r.daemon = ns.popen([SERVO_RT, "run", "--config", str(r.config)],
+                                    stdout=d_out, stderr=subprocess.STDOUT)
+                from .daemon_helpers import wait_for
+
+                def up() -> bool:
+                    if r.daemon is not None and r.daemon.poll() is not None:
+                        raise AssertionError(f"servo-rt run exited ({r.daemon.returncode}):\n"
+                                             f"{r.daemon_output()}")
+                    return "servo-rt: ready" in r.daemon_output()
+
+                wait_for(up, 60.0, what="the daemon's ready line")
+                r.ctl("enable")
+                st = r.wait_state(("ENABLED",))
+                if timing_fault(st):
+                    raise Stalled(timing_fault(st))
+                assert r.signal_daemon(signal.SIGTERM) == 0, r.daemon_output()
+                return {"status": st, "config": out.stdout}
+            finally:
+                for p in (r.daemon, r.plant):
+                    if p is not None and p.poll() is None:
+                        ns.stop(p)
+                r.close()
+
+    data, _ = retry_stalls(scenario)
+    assert data["status"]["state"] == "ENABLED" and data["status"]["fault"] is None
+    assert f'eds = "{eds}"' in data["config"]

@@ -188,7 +188,12 @@ def toml_block(r: Report, interface: str | None, channel: str | None, bitrate: i
            "",
            "[control]",
            f'socket = "/tmp/servo-rt-{name}.sock"',
-           "",
+           ""]
+    if interface == "udp_multicast":   # never a real drive: the simulated one, as axis-sim.toml
+        loop = "[loop]                          # udp_multicast: the simulated drive (axis-sim.toml)"
+        out += [loop, 'overrun = "catch-up"', "overrun_fault_after = 200",
+                "feedback_timeout_ticks = 20", "tpdo_wait = 0.9", ""]
+    out += [
            "[[axes]]",
            f'name = "{name}"',
            f"node_id = {r.node_id}",
