@@ -91,30 +91,83 @@ def is_recording(path: str | Path) -> bool:
     path = Path(path)
     if path.suffix in (".npz", ".part"):
         return True
+    from servo_rt.daemon.recorder import CSV_JOINTS
+
     try:
         with open(path, encoding="utf-8") as fh:
-            header = [h.strip() for h in fh.readline().split(",")]
+            line = fh.readline()
+            if line.startswith(CSV_JOINTS):
+                line = fh.readline()
     except (OSError, UnicodeDecodeError):
         return False
+    header = [h.strip() for h in line.split(",")]
     return all(f in header for f in RECORDING_FIELDS)
 
 
-def load_recording(path: str | Path) -> dict[str, np.ndarray]:
-    """A daemon recording as arrays; InputError names the file and what is wrong."""
-    from servo_rt.daemon.recorder import load
+def load_recording(path: str | Path) -> dict[str, dict[str, np.ndarray]]:
+    """A daemon recording as arrays per joint (name -> field -> array); InputError names the
+    file and what is wrong."""
+    from servo_rt.daemon.recorder import load_joints
 
     path = Path(path)
     try:
-        data = load(path)
+        joints = load_joints(path)
     except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as exc:
         raise InputError(f"{path}: cannot read a daemon recording: {exc}") from None
-    missing = [f for f in RECORDING_FIELDS if f not in data]
-    if missing:
-        raise InputError(f"{path}: not a daemon recording (missing field {missing[0]!r}; "
-                         f"expected {', '.join(RECORDING_FIELDS)})")
-    if len(data["t"]) == 0:
+    for data in joints.values():
+        missing = [f for f in RECORDING_FIELDS if f not in data]
+        if missing:
+            raise InputError(f"{path}: not a daemon recording (missing field {missing[0]!r}; "
+                             f"expected {', '.join(RECORDING_FIELDS)})")
+    if not any(len(d["t"]) for d in joints.values()):
         raise InputError(f"{path}: the recording has no rows")
-    return data
+    return joints
+
+
+def _draw_recording(axes: Any, i: int, label: str, d: dict[str, np.ndarray],
+                    several: bool) -> None:
+    """One recording's curves into the panels ``axes`` (RECORDING_PANELS order)."""
+    t = d["t"]
+    pre = f"{label} " if several else ""
+    c, c2 = f"C{2 * i}", f"C{2 * i + 1}"
+    axes[0].plot(t, d["q_ref"], color=c, lw=1.2, label=f"{pre}reference")
+    axes[0].plot(t, d["q"], color=c2, lw=0.8, ls="--", label=f"{pre}measured")
+    axes[1].plot(t, d["tau"], color=c, lw=0.8, label=f"{pre}τ command")
+    axes[1].plot(t, d["tau_ff"], color=c2, lw=0.8, label=f"{pre}τ_ff")
+    axes[2].plot(t, d["error"], color=c, lw=0.8, label=f"{pre}q_cmp − q")
+    acc = d["link_acc"]
+    if np.isfinite(acc).any():
+        axes[3].plot(t, acc, color=c, lw=0.6, label=f"{pre}tip acc.")
+    else:
+        axes[3].text(0.5, 0.5, "no link-acceleration TPDO in this recording",
+                     transform=axes[3].transAxes, ha="center", va="center")
+
+
+def plot_recording_joints(runs: Sequence[tuple[str, dict[str, dict[str, np.ndarray]]]],
+                          joints: Sequence[str], out: Path, title: str = "") -> Path:
+    """A column of panels per joint (reference vs measured, torque, following error, link-tip
+    acceleration over the control time), one curve set per recording."""
+    plt = pyplot()
+    rows, cols = len(RECORDING_PANELS), len(joints)
+    fig, axes = plt.subplots(rows, cols, figsize=(3.6 * cols + 1.0, 2.0 * rows + 0.8),
+                             sharex="col", squeeze=False)
+    for col, name in enumerate(joints):
+        for i, (label, by_joint) in enumerate(runs):
+            if name in by_joint:
+                _draw_recording(axes[:, col], i, label, by_joint[name], len(runs) > 1)
+        axes[0, col].set_title(name)
+        axes[-1, col].set_xlabel("control time t (s)")
+        for r in range(rows):
+            axes[r, col].grid(True, alpha=0.3)
+    for r, (_, ylabel) in enumerate(RECORDING_PANELS):
+        axes[r, 0].set_ylabel(ylabel)
+        axes[r, 0].legend(loc="best", fontsize=6)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(out, dpi=100)
+    plt.close(fig)
+    return out
 
 
 def plot_recordings(runs: Sequence[tuple[str, dict[str, np.ndarray]]], out: Path,
@@ -128,21 +181,7 @@ def plot_recordings(runs: Sequence[tuple[str, dict[str, np.ndarray]]], out: Path
     fig, axes = plt.subplots(n, 1, figsize=(9, 2.0 * n + 0.6))
     axes = np.atleast_1d(axes)
     for i, (label, d) in enumerate(runs):
-        t = d["t"]
-        pre = f"{label} " if len(runs) > 1 else ""
-        c = f"C{2 * i}"
-        c2 = f"C{2 * i + 1}"
-        axes[0].plot(t, d["q_ref"], color=c, lw=1.2, label=f"{pre}reference")
-        axes[0].plot(t, d["q"], color=c2, lw=0.8, ls="--", label=f"{pre}measured")
-        axes[1].plot(t, d["tau"], color=c, lw=0.8, label=f"{pre}τ command")
-        axes[1].plot(t, d["tau_ff"], color=c2, lw=0.8, label=f"{pre}τ_ff")
-        axes[2].plot(t, d["error"], color=c, lw=0.8, label=f"{pre}q_cmp − q")
-        acc = d["link_acc"]
-        if np.isfinite(acc).any():
-            axes[3].plot(t, acc, color=c, lw=0.6, label=f"{pre}tip acc.")
-        else:
-            axes[3].text(0.5, 0.5, "no link-acceleration TPDO in this recording",
-                         transform=axes[3].transAxes, ha="center", va="center")
+        _draw_recording(axes, i, label, d, len(runs) > 1)
     for ax, (_, ylabel) in zip(axes, RECORDING_PANELS, strict=False):
         ax.set_ylabel(ylabel)
         ax.grid(True, alpha=0.3)

@@ -83,7 +83,7 @@ def test_a_sigkilled_recording_is_read_from_its_journal(tmp_path: Path) -> None:
           f"{20000 - n} of 20000 (the last chunk)")
     assert n >= on_disk and np.array_equal(d["k"], np.arange(n))
     assert 20000 - n <= 0.05 / 0.0005 * 100 + 100      # at most about one chunk
-    assert len(read_journal(journal_path(path))) == n
+    assert len(read_journal(journal_path(path))[0]) == n
 
 
 def test_plot_reads_the_journal_of_a_run_that_did_not_end(tmp_path: Path) -> None:
@@ -104,3 +104,37 @@ def test_a_file_that_is_not_a_journal_is_refused(tmp_path: Path) -> None:
     bad.write_bytes(os.urandom(64))
     with pytest.raises(InputError, match="not a servo-rt recording journal"):
         load(bad)
+
+
+@pytest.mark.parametrize("suffix", [".npz", ".csv"])
+def test_every_joint_is_recorded_and_read_back_by_name(tmp_path: Path, suffix: str) -> None:
+    """Three joints' samples interleaved per tick (as the servo thread publishes them): each
+    joint's rows come back under its name, in tick order, its own values; the journal of an
+    unfinished run reads the same."""
+    from servo_rt.daemon.recorder import load_joints
+
+    names = ("base", "shoulder", "wrist")
+    n = 1500
+    path = tmp_path / f"robot{suffix}"
+    rec = Recorder(path, joints=names)
+    s = np.zeros(n * 3, sample_dtype())
+    s["index"] = np.repeat(np.arange(n), 3)
+    s["axis"] = np.tile(np.arange(3), n)
+    s["ref_q"] = s["index"] * 1e-3 + 10.0 * s["axis"]
+    s["fresh"] = 1
+    for part in np.array_split(np.arange(len(s)), 9):
+        rec.push_samples(s[part], s["index"][part] * 0.001, State.MOVING)
+    rec.flush()
+    unfinished = load_joints(path)              # the journal: no recording written yet
+    rec.save()
+    done = load_joints(path)
+    for joints in (unfinished, done):
+        assert list(joints) == list(names)
+        for i, name in enumerate(names):
+            d = joints[name]
+            assert np.array_equal(d["k"], np.arange(n))
+            assert np.allclose(d["q_ref"], np.arange(n) * 1e-3 + 10.0 * i)
+    assert np.allclose(load(path)["q_ref"], np.arange(n) * 1e-3)          # default: joint 1
+    assert np.allclose(load(path, "wrist")["q_ref"], np.arange(n) * 1e-3 + 20.0)
+    with pytest.raises(InputError, match="no joint 'elbow'.*base, shoulder, wrist"):
+        load(path, "elbow")

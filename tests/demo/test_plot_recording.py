@@ -80,9 +80,44 @@ def test_recorder_keeps_latency_and_the_plot_draws_its_histogram(tmp_path: Path)
     d = load(rec.save())
     assert np.array_equal(d["k"], np.arange(len(lat))) and np.all(d["fresh"] == 1)
     assert np.allclose(d["latency_us"], np.floor(lat * 1e3) * 1e-3, rtol=1e-6)
-    plain = plot_recordings([("a", {k: v for k, v in load_recording(tmp_path / "r.npz").items()
-                                    if k != "latency_us"})], tmp_path / "plain.png")
-    withhist = plot_recordings([("a", load_recording(tmp_path / "r.npz"))], tmp_path / "h.png")
+    joint = load_recording(tmp_path / "r.npz")["joint1"]
+    plain = plot_recordings([("a", {k: v for k, v in joint.items() if k != "latency_us"})],
+                            tmp_path / "plain.png")
+    withhist = plot_recordings([("a", joint)], tmp_path / "h.png")
     from PIL import Image  # matplotlib depends on pillow
 
     assert Image.open(withhist).size[1] > Image.open(plain).size[1]  # one panel more
+
+
+def robot_recording(path: Path, joints: tuple[str, ...], n: int = 800) -> Path:
+    """A recording of several joints as the daemon writes it (Recorder, every axis's samples
+    interleaved per tick as the servo thread publishes them)."""
+    from servo_rt.daemon.recorder import Recorder
+    from servo_rt.daemon.servo import sample_dtype
+    from servo_rt.daemon.state import State
+
+    rec = Recorder(path, joints=joints)
+    s = np.zeros(n * len(joints), sample_dtype())
+    s["index"] = np.repeat(np.arange(n), len(joints))
+    s["axis"] = np.tile(np.arange(len(joints)), n)
+    t = s["index"] * 0.001
+    s["ref_q"] = np.sin(t) * (s["axis"] + 1)
+    s["meas"] = s["ref_q"] - 0.01
+    s["link_acc"] = np.sin(30 * t)
+    rec.push_samples(s, t, State.MOVING)
+    return rec.save()
+
+
+def test_a_robot_recording_draws_a_column_per_joint(tmp_path: Path, capsys) -> None:
+    from PIL import Image
+
+    run = robot_recording(tmp_path / "robot.npz", ("j1", "j2", "j3"))
+    assert main(["plot", str(run), "--out", str(tmp_path / "all.png")]) == 0
+    assert main(["plot", str(run), "--joints", "j3", "--out", str(tmp_path / "j3.png")]) == 0
+    assert main(["plot", str(run), "--joints", "j1,j2", "--out", str(tmp_path / "two.png")]) == 0
+    w = {k: Image.open(tmp_path / f"{k}.png").size[0] for k in ("all", "j3", "two")}
+    assert w["j3"] < w["two"] < w["all"]            # one column of panels per joint
+    assert main(["plot", str(run), "--joints", "j4", "--out", str(tmp_path / "x.png")]) == 2
+    err = capsys.readouterr().err
+    assert "--joints" in err and "'j4'" in err and "j1, j2, j3" in err
+    assert not (tmp_path / "x.png").exists()

@@ -16,6 +16,7 @@ def run(args: argparse.Namespace) -> int:
     from servo_rt.plotting import (
         is_recording,
         load_recording,
+        plot_recording_joints,
         plot_recordings,
         plot_trajectories,
         pyplot,
@@ -46,8 +47,20 @@ def run(args: argparse.Namespace) -> int:
                              f"(plot them separately)")
         runs = [(labels[i] if labels else Path(p).stem, load_recording(p))
                 for i, p in enumerate(args.csv)]
+        names = list(dict.fromkeys(n for _, by_joint in runs for n in by_joint))
+        joints = names
+        if args.joints:
+            joints = [j.strip() for j in args.joints.split(",") if j.strip()]
+            unknown = [j for j in joints if j not in names]
+            if unknown or not joints:
+                raise InputError(f"--joints: no joint {unknown[0] if unknown else '(empty)'!r} "
+                                 f"in the recording (joints: {', '.join(names)})")
         pyplot()  # InputError with the pip command when matplotlib is missing
-        plot_recordings(runs, out, title=args.title or "")
+        if len(joints) == 1 and not args.joints:
+            plot_recordings([(label, by_joint[joints[0]]) for label, by_joint in runs], out,
+                            title=args.title or "")
+        else:
+            plot_recording_joints(runs, joints, out, title=args.title or "")
     else:
         curves = []
         for i, path in enumerate(args.csv):
@@ -64,11 +77,15 @@ def register(sub: argparse._SubParsersAction) -> None:
                        description="Overlay trajectory CSVs written by 'servo-rt plan' (q, v, a, "
                        "j, s over t; e.g. PVT and septic as in the paper's Fig. 5), or draw "
                        "daemon recordings written by 'servo-rt run --record RUN.npz' (or .csv): "
-                       "reference vs measured, torque, following error, link-tip acceleration.")
+                       "reference vs measured, torque, following error, link-tip acceleration; a column per joint "
+                       "for a robot's recording.")
     p.add_argument("csv", nargs="+", metavar="FILE",
                    help="trajectory CSV files (header t,q,v,a,j,s[,tau_ff]) or daemon "
                    "recordings (.npz, or .csv with the recorder's header)")
     p.add_argument("--label", action="append", help="legend label per file (repeat)")
     p.add_argument("--out", help="PNG (or .pdf, .svg) file (default: first file with .png)")
     p.add_argument("--title", help="figure title")
+    p.add_argument("--joints", metavar="J1,J2,...",
+                   help="recordings: the joints to draw, a column of panels each (default: "
+                   "every joint of the recording; one joint: the panels stacked)")
     p.set_defaults(func=run)

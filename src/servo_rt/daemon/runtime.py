@@ -96,7 +96,9 @@ class Daemon:
         ring_n = max(1, int(cfg.telemetry.ring_s / self.period))
         self.ring = TelemetryRing(ring_n)
         path = record if record is not None else cfg.telemetry.file
-        self.recorder = Recorder(Path(path), cfg.telemetry.decimation) if path else None
+        # the servo thread's axis indices follow the configuration's order (add_axis)
+        self.recorder = Recorder(Path(path), cfg.telemetry.decimation,
+                                 [j.name for j in self.joints]) if path else None
         self.servo: ServoThread | None = None
         self.endpoints: dict[str, BusEndpoint] = {}
         self._bus_index: dict[str, int] = {}
@@ -267,12 +269,12 @@ class Daemon:
         k = s["index"]
         t = k * self.period
         status = s["tick_status"]
-        first = s["axis"] == self.joints[0].index      # the ring and the recording: joint 1
+        first = s["axis"] == self.joints[0].index      # the subscribe ring: joint 1
         for i in np.flatnonzero(first):
             self.ring.push(int(k[i]), float(t[i]), float(s["ref_q"][i]), float(s["meas"][i]),
                            float(s["error"][i]), float(s["tau"][i]), int(status[i]))
         if self.recorder is not None:
-            self.recorder.push_samples(s[first], t[first], self.sm.state)
+            self.recorder.push_samples(s, t, self.sm.state)
 
     def _events(self, st: Any) -> None:
         """The status block as state-machine events (a copy taken after the last command the
