@@ -188,3 +188,23 @@ def test_ctl_joint_space_arguments() -> None:
         parse_joint_waypoint_arg("1,2:0.5", 3, "w")
     with pytest.raises(InputError, match="expected q1,q2,...:T"):
         parse_joint_waypoint_arg("1,2,3", 3, "w")
+
+
+@pytest.mark.parametrize("extra, text", [
+    ({"ramp": 0.05}, "ramp: only with profile trapezoid"),
+    ({"profile": "trapezoid", "ramp": -1}, "ramp: expected a number > 0 s, got -1"),
+    ({"profile": "trapezoid", "ramp": 0.05, "accel": 100.0}, "accel and ramp: give one"),
+    ({"time_scale": 1}, "time_scale: expected true or false, got a number"),
+    ({"time_scale": True, "more": True}, "time_scale: scales a whole request; not with more"),
+])
+def test_ramp_and_time_scale_are_checked(extra, text):
+    e = perr({"cmd": "move", "waypoints": [{"q": 1, "T": 0.5}], **extra})
+    assert e.code == P.E_REQUEST and text in e.message
+
+
+def test_ramp_and_time_scale_reach_the_options():
+    r = parse({"cmd": "move", "waypoints": [{"q": 1, "T": 0.5}], "profile": "trapezoid",
+               "ramp": 0.05, "time_scale": True})
+    assert r.options == {"profile": "trapezoid", "ramp": 0.05, "time_scale": True}
+    e = perr({"cmd": "append", "waypoints": [{"q": 1, "T": 0.5}], "time_scale": True})
+    assert "unknown field 'time_scale'" in e.message

@@ -13,6 +13,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 from servo_rt.core import lib
@@ -169,3 +170,82 @@ def test_a_stop_brings_every_joint_to_rest_over_the_same_time(robot: Robot) -> N
     for n, a in st["axes"].items():
         assert a["velocity_ref"] == 0.0
         assert abs(a["reference"] - q0[n]) < abs(dist[n])           # stopped on the way
+
+
+def _spy_pushes(d: Daemon, monkeypatch: pytest.MonkeyPatch) -> dict[str, list[Any]]:
+    """The segment tables each joint's queue receives (still pushed to the servo thread)."""
+    got: dict[str, list[Any]] = {j.name: [] for j in d.joints}
+    for j in d.joints:
+        real = j.axis.push
+
+        def push(table: Any, _real: Any = real, _name: str = j.name) -> Any:
+            got[_name].append(table)
+            return _real(table)
+
+        monkeypatch.setattr(j.axis, "push", push)
+    return got
+
+
+def _septic_peaks(d: float, T: float) -> tuple[float, float, float]:
+    """|v|, |a|, |jerk| peaks of the rest-to-rest septic q = d (35 s^4 - 84 s^5 + 70 s^6 -
+    20 s^7), s = t / T: the closed form, sampled finely."""
+    s = np.linspace(0.0, 1.0, 200_001)
+    p = np.polynomial.Polynomial([0, 0, 0, 0, 35, -84, 70, -20]) * d
+    return tuple(float(np.max(np.abs(p.deriv(n)(s)))) / T**n for n in (1, 2, 3))  # type: ignore[return-value]
+
+
+def test_time_scaling_stretches_the_request_to_the_tightest_joint(
+        robot: Robot, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A one-waypoint joint-space move whose j2 leg is twice too fast for j2's velocity
+    limit: with time_scale the durations stretch by the factor the closed-form septic's
+    velocity peak asks for (the other limits are far), every joint arrives together, and j2's
+    planned path peaks at its limit; without time_scale it is refused."""
+    d = robot.d
+    d.enable(None, timeout=10.0)
+    q0 = {n: a["reference"] for n, a in d.status()["axes"].items()}
+    lim = robot.cfg.axes[1].limits
+    T = 0.5
+    dist = {"j1": 1.0, "j2": 2 * lim.velocity_rad_s * T * 16 / 35, "j3": -0.5}
+    wps = {n: [Waypoint(q0[n] + x, T)] for n, x in dist.items()}
+    with pytest.raises(CommandRefused, match="j2: the planned path exceeds the velocity"):
+        d.move(None, [], joints=wps)
+    spy = _spy_pushes(d, monkeypatch)
+    reply = d.move(None, [], options={"time_scale": True}, joints=wps)
+    v_peak, a_peak, j_peak = _septic_peaks(dist["j2"], T)
+    want = max(v_peak / lim.velocity_rad_s, math.sqrt(a_peak / lim.acceleration_rad_s2),
+               (j_peak / lim.jerk_rad_s3) ** (1 / 3))
+    assert want == pytest.approx(2.0, rel=1e-3)          # the velocity decides
+    print(f"\ntime scale {reply['time_scale']:.5f} (closed form {want:.5f})")
+    assert reply["time_scale"] == pytest.approx(want, rel=2e-3)
+    assert reply["t_end"] - reply["t_start"] == pytest.approx(T * reply["time_scale"], rel=1e-9)
+    ends = {j.name: j.axis.queue_end[0] for j in d.joints}
+    assert len(set(ends.values())) == 1
+    tab = spy["j2"][0]
+    t = np.linspace(tab.t_start, tab.t_end, 20001)
+    v = np.abs(tab.evaluate(t, order=1)[:, 1])
+    assert v.max() <= lim.velocity_rad_s and v.max() == pytest.approx(lim.velocity_rad_s,
+                                                                      rel=2e-3)
+
+
+def test_a_coordinated_trapezoid_gives_every_joint_the_same_ramp(
+        robot: Robot, monkeypatch: pytest.MonkeyPatch) -> None:
+    """profile trapezoid with ramp: every joint accelerates for the same time, each with the
+    acceleration |d| / (ramp (T - ramp)) that reaches its target at T."""
+    d = robot.d
+    d.enable(None, timeout=10.0)
+    q0 = {n: a["reference"] for n, a in d.status()["axes"].items()}
+    spy = _spy_pushes(d, monkeypatch)
+    T, ramp = 0.6, 0.05
+    dist = {"j1": 2.0, "j2": -1.0, "j3": 0.5}
+    d.move(None, [], options={"profile": "trapezoid", "ramp": ramp, "feedforward": False},
+           joints={n: [Waypoint(q0[n] + x, T)] for n, x in dist.items()})
+    for n, x in dist.items():
+        tab = spy[n][0]
+        assert tab.t_end - tab.t_start == pytest.approx(T)
+        t = np.linspace(tab.t_start, tab.t_end, 6001)
+        st = tab.evaluate(t, order=2)
+        accel = np.abs(st[:, 2])
+        assert accel.max() == pytest.approx(abs(x) / (ramp * (T - ramp)), rel=1e-9)
+        moving = t[accel > 0] - tab.t_start                 # ramps: [0, ramp], [T - ramp, T]
+        assert moving.min() < 1e-3 and ramp - 1e-3 < moving[moving < T / 2].max() <= ramp
+        assert st[-1, 0] == pytest.approx(q0[n] + x, abs=1e-9)

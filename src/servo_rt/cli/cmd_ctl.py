@@ -131,9 +131,11 @@ def _move_options(args: argparse.Namespace) -> dict[str, Any]:
         opts["feedforward"] = args.feedforward
     if args.more:
         opts["more"] = True
-    for key in ("profile", "accel"):
+    for key in ("profile", "accel", "ramp"):
         if getattr(args, key, None) is not None:
             opts[key] = getattr(args, key)
+    if getattr(args, "time_scale", False):
+        opts["time_scale"] = True
     return opts
 
 
@@ -167,6 +169,8 @@ def check(args: argparse.Namespace) -> list[Any] | None:
         raise InputError("line: empty request (a JSON object, e.g. '{\"cmd\": \"ping\"}')")
     if cmd == "move" and args.accel is not None:
         positive("--accel", args.accel, "rad/s^2")
+    if cmd == "move" and args.ramp is not None:
+        positive("--ramp", args.ramp, "s")
     return _waypoints(args) if cmd in ("move", "append") else None
 
 
@@ -254,6 +258,13 @@ def register(sub: argparse._SubParsersAction) -> None:
             c.add_argument("--accel", type=float, metavar="RAD_S2",
                            help="rad/s^2, the trapezoid's acceleration (default: the axis' "
                                 "acceleration limit)")
+            c.add_argument("--ramp", type=float, metavar="S",
+                           help="s, the trapezoid's acceleration time, the same for every "
+                                "joint of a joint-space move (instead of --accel)")
+            c.add_argument("--time-scale", action="store_true",
+                           help="stretch the move's durations so that no joint exceeds its "
+                                "velocity, acceleration or jerk limit (the reply says by how "
+                                "much)")
     c = csub.add_parser("status", help="state, positions, queue, loop statistics")
     c.add_argument("--json", action="store_true", help="print the raw JSON result")
     csub.add_parser("ping", help="check that the daemon answers")

@@ -21,6 +21,7 @@ through the supervisor (:mod:`servo_rt.daemon.runtime`), which applies them to t
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 import threading
 import time
@@ -52,6 +53,8 @@ class MoveOptions:
     profile: str = "septic"          # "septic" (jerk-continuous) or "trapezoid"
     feedforward: bool | None = None  # None: as configured
     accel: float | None = None       # rad/s^2, trapezoid only (default: the axis limit)
+    ramp: float | None = None        # s, trapezoid only: acceleration time, every joint the same
+    time_scale: bool = False         # stretch the request's durations to fit every joint's limits
     more: bool = False               # more waypoints will be appended to this stream
 
 
@@ -214,14 +217,44 @@ class MotionControl:
             now = self._now()
             subset = [self.by_name[n] for n in plan]
             t0 = max([now + LEAD_S] + [j.axis.queue_end[0] for j in subset])
+            scale = self._time_scale(subset, t0, plan, opts) if opts.time_scale else 1.0
+            if scale != 1.0:
+                plan = {n: scaled_waypoints(w, scale) for n, w in plan.items()}
+                if opts.accel is not None:
+                    opts = dataclasses.replace(opts, accel=opts.accel / scale**2)
+                if opts.ramp is not None:
+                    opts = dataclasses.replace(opts, ramp=opts.ramp * scale)
             planned = [self._plan(j, None, (j.axis.queue_end[1], 0.0, 0.0, 0.0), t0, plan[j.name],
                                   opts) for j in subset]
             self._commit(planned, opts)
             self.sm.move()
             t_end = max(p.plan_end[0] for p in planned)
+            extra = {"time_scale": scale} if opts.time_scale else {}
             return {**self.reply(), "t_start": t0, "t_end": t_end,
                     "segments": sum(len(p.table) for p in planned),
-                    "joints": [j.name for j in subset]}
+                    "joints": [j.name for j in subset], **extra}
+
+    def _time_scale(self, subset: Sequence[Joint], t0: float,
+                    plan: Mapping[str, Sequence[Waypoint]], opts: MoveOptions) -> float:
+        """The factor (>= 1) by which every duration of the request is stretched so that no
+        joint exceeds its velocity, acceleration or jerk limit: a path planned from rest with
+        durations s*T and waypoint derivatives scaled by s^-n is the same path at 1/s the
+        speed, so its peaks scale by s^-1, s^-2, s^-3. Position limits are not a matter of
+        time: a path outside them is refused as it is."""
+        scale = 1.0
+        for j in subset:
+            p = self._plan(j, None, (j.axis.queue_end[1], 0.0, 0.0, 0.0), t0, plan[j.name],
+                           opts, check=False)
+            if not len(p.table):
+                continue
+            t = np.linspace(p.table.t_start, p.table.t_end, 40 * len(p.table) + 1)
+            peak = np.max(np.abs(p.table.evaluate(t, order=3)[:, 1:4]), axis=0)
+            lim = j.limits
+            scale = max(scale, float(peak[0]) / lim.velocity_rad_s,
+                        math.sqrt(float(peak[1]) / lim.acceleration_rad_s2),
+                        (float(peak[2]) / lim.jerk_rad_s3) ** (1.0 / 3.0))
+        # the sampled peaks can miss the true ones by a hair: a little headroom
+        return scale * 1.001 if scale > 1.0 else 1.0
 
     def append(self, axis: str | None, waypoints: Sequence[Waypoint],
                options: Mapping[str, Any] | None = None,
@@ -335,13 +368,14 @@ class MotionControl:
     # ---- planning (all or nothing) -----------------------------------------------------------
     def _plan(self, j: Joint, planner: OnlinePlanner | None,
               start: tuple[float, float, float, float], t0: float, wps: Sequence[Waypoint],
-              opts: MoveOptions) -> _Planned:
-        """Plan ``wps`` of joint ``j`` (all or nothing); changes nothing of the joint."""
+              opts: MoveOptions, check: bool = True) -> _Planned:
+        """Plan ``wps`` of joint ``j`` (all or nothing); changes nothing of the joint.
+        ``check``: the path against the joint's limits (off only to measure its peaks)."""
         where = f"{j.name}: " if len(self.joints) > 1 else ""
         try:
             if opts.profile == "trapezoid":
-                return self._plan_trapezoid(j, start, t0, wps, opts)
-            return self._plan_septic(j, planner, start, t0, wps, opts)
+                return self._plan_trapezoid(j, start, t0, wps, opts, check)
+            return self._plan_septic(j, planner, start, t0, wps, opts, check)
         except CommandRefused as exc:
             if not where:
                 raise
@@ -349,7 +383,8 @@ class MotionControl:
 
     def _plan_septic(self, j: Joint, planner: OnlinePlanner | None,
                      start: tuple[float, float, float, float], t0: float,
-                     wps: Sequence[Waypoint], opts: MoveOptions) -> _Planned:
+                     wps: Sequence[Waypoint], opts: MoveOptions, check: bool = True
+                     ) -> _Planned:
         if opts.profile != "septic":
             raise CommandRefused(f"profile: unknown {opts.profile!r} (septic, trapezoid)",
                                  code="bad-request")
@@ -364,33 +399,43 @@ class MotionControl:
         if not opts.more:
             parts.append(trial.finish())
         table = SegmentTable.concat(parts)
-        self._check_path(table, wps, j.limits)
+        if check:
+            self._check_path(table, wps, j.limits)
         if len(table) > j.axis.free:
             raise CommandRefused(f"queue full: {len(table)} segments do not fit "
                                  f"({j.axis.free} free)", code="busy")
         return _Planned(j, table, trial if opts.more else None, (trial.t_end, trial.state))
 
     def _plan_trapezoid(self, j: Joint, start: tuple[float, float, float, float], t0: float,
-                        wps: Sequence[Waypoint], opts: MoveOptions) -> _Planned:
+                        wps: Sequence[Waypoint], opts: MoveOptions, check: bool = True
+                        ) -> _Planned:
         if len(wps) != 1:
             raise CommandRefused("trapezoid: give exactly one waypoint (target q, T = move "
                                  "time)", code="bad-waypoint")
         if any(abs(x) > 0 for x in start[1:]):
             raise CommandRefused("trapezoid: starts only from rest", code="state")
-        a = opts.accel if opts.accel is not None else j.limits.acceleration_rad_s2
         d = wps[0].q - start[0]
         T = wps[0].T
         if d == 0:
             raise CommandRefused("trapezoid: already at the target", code="bad-waypoint")
-        disc = T * T - 4 * abs(d) / a
-        if not (math.isfinite(a) and a > 0) or disc < 0:
-            raise CommandRefused(f"trapezoid: {abs(d):g} rad in {T:g} s needs an acceleration "
-                                 f">= {4 * abs(d) / T**2:g} rad/s^2, got {a:g}",
-                                 code="bad-waypoint")
-        t_acc = (T - math.sqrt(disc)) / 2
+        if opts.ramp is not None:
+            t_acc = opts.ramp
+            if t_acc > T / 2:
+                raise CommandRefused(f"trapezoid: ramp {t_acc:g} s is longer than half the "
+                                     f"move ({T:g} s)", code="bad-waypoint")
+            a = abs(d) / (t_acc * (T - t_acc))
+        else:
+            a = opts.accel if opts.accel is not None else j.limits.acceleration_rad_s2
+            disc = T * T - 4 * abs(d) / a
+            if not (math.isfinite(a) and a > 0) or disc < 0:
+                raise CommandRefused(f"trapezoid: {abs(d):g} rad in {T:g} s needs an "
+                                     f"acceleration >= {4 * abs(d) / T**2:g} rad/s^2, got "
+                                     f"{a:g}", code="bad-waypoint")
+            t_acc = (T - math.sqrt(disc)) / 2
         table = trapezoid_from_times(start[0], math.copysign(a, d), t_acc, T - 2 * t_acc, t_acc,
                                      t0)
-        self._check_path(table, wps, j.limits)
+        if check:
+            self._check_path(table, wps, j.limits)
         return _Planned(j, table, None, (table.t_end, (wps[0].q, 0.0, 0.0, 0.0)))
 
     def _check_path(self, table: SegmentTable, wps: Sequence[Waypoint], lim: Limits) -> None:
@@ -427,5 +472,15 @@ class MotionControl:
                     f"-1 = the start)", code="bad-waypoint")
 
 
+def scaled_waypoints(wps: Sequence[Waypoint], scale: float) -> list[Waypoint]:
+    """The waypoints of the same path at 1/scale the speed: durations times ``scale``, the
+    given v, a, j divided by scale, scale^2, scale^3 (singular values stay singular)."""
+    def div(x: float | None, n: int) -> float | None:
+        return None if x is None else x / scale**n
+
+    return [dataclasses.replace(w, v=div(w.v, 1), a=div(w.a, 2), j=div(w.j, 3), T=w.T * scale)
+            for w in wps]
+
+
 __all__ = ["CHECK_BLOCK", "LEAD_S", "Joint", "MotionControl", "MoveOptions", "feedforward_of",
-           "joint_of"]
+           "joint_of", "scaled_waypoints"]

@@ -39,7 +39,8 @@ COMMANDS = ("enable", "disable", "move", "append", "stop", "quick-stop", "fault-
 # the fields each command accepts beside "id" and "cmd"
 _FIELDS: dict[str, tuple[str, ...]] = {
     "enable": ("axis",), "disable": ("axis",),
-    "move": ("axis", "joints", "waypoints", "profile", "feedforward", "accel", "more"),
+    "move": ("axis", "joints", "waypoints", "profile", "feedforward", "accel", "ramp",
+             "time_scale", "more"),
     "append": ("axis", "joints", "waypoints", "feedforward", "more"), "stop": ("axis",),
     "quick-stop": ("axis",),
     "fault-reset": ("axis",), "status": (), "subscribe": ("decimation", "fields"),
@@ -253,7 +254,7 @@ def parse_request(doc: Any, limits_of: Mapping[str, Limits] | None = None,
             raise ProtocolError(E_REQUEST, f"profile: expected one of {', '.join(PROFILES)}, "
                                            f"got {prof!r}", req_id)
         options["profile"] = prof
-        for key in ("feedforward", "more"):
+        for key in ("feedforward", "more", "time_scale"):
             if key in doc and doc[key] is not None:
                 if not isinstance(doc[key], bool):
                     raise ProtocolError(E_REQUEST, f"{key}: expected true or false, got "
@@ -267,6 +268,20 @@ def parse_request(doc: Any, limits_of: Mapping[str, Limits] | None = None,
             if prof != "trapezoid":
                 raise ProtocolError(E_REQUEST, "accel: only with profile trapezoid", req_id)
             options["accel"] = float(a)
+        if "ramp" in doc and doc["ramp"] is not None:
+            r = doc["ramp"]
+            if not _is_number(r) or not math.isfinite(r) or not r > 0:
+                raise ProtocolError(E_REQUEST, f"ramp: expected a number > 0 s, got {r!r}",
+                                    req_id)
+            if prof != "trapezoid":
+                raise ProtocolError(E_REQUEST, "ramp: only with profile trapezoid", req_id)
+            if "accel" in options:
+                raise ProtocolError(E_REQUEST, "accel and ramp: give one (ramp: the same "
+                                    "acceleration time for every joint)", req_id)
+            options["ramp"] = float(r)
+        if options.get("time_scale") and options.get("more"):
+            raise ProtocolError(E_REQUEST, "time_scale: scales a whole request; not with more "
+                                "(a stream continues at its own pace)", req_id)
 
     decimation = 1
     fields: tuple[str, ...] | None = None
