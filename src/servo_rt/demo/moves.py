@@ -29,6 +29,7 @@ class MoveSpec:
     distance: float           # rad, motor side
     T: float = MOVE_TIME      # s
     accel: float | None = None        # rad/s^2, trapezoid only
+    ramp: float | None = None         # s, trapezoid only: acceleration time (instead of accel)
     feedforward: bool | None = None   # None: as configured (on in axis-sim.toml)
 
     def request(self, q0: float) -> dict[str, Any]:
@@ -39,6 +40,8 @@ class MoveSpec:
             req["profile"] = self.profile
         if self.accel is not None:
             req["accel"] = self.accel
+        if self.ramp is not None:
+            req["ramp"] = self.ramp
         if self.feedforward is not None:
             req["feedforward"] = self.feedforward
         return req
@@ -47,9 +50,13 @@ class MoveSpec:
         """The segments the daemon plans for this request (same planner calls), from t0."""
         q1 = q0 + self.distance
         if self.profile == "trapezoid":
-            a = self.accel if self.accel is not None else TRAPEZOID_ACCEL
             d = q1 - q0
-            t_acc = (self.T - math.sqrt(self.T * self.T - 4 * abs(d) / a)) / 2
+            if self.ramp is not None:
+                t_acc = self.ramp
+                a = abs(d) / (t_acc * (self.T - t_acc))
+            else:
+                a = self.accel if self.accel is not None else TRAPEZOID_ACCEL
+                t_acc = (self.T - math.sqrt(self.T * self.T - 4 * abs(d) / a)) / 2
             return trapezoid_from_times(q0, math.copysign(a, d), t_acc, self.T - 2 * t_acc,
                                         t_acc, t0)
         planner = OnlinePlanner(PWaypoint(q0, 0.0, 0.0, 0.0, T=None), t0, source="demo")

@@ -51,16 +51,21 @@ class OfflineSetup:
 
 def setup_from_files(axis_toml: str | Path, plant_toml: str | Path) -> OfflineSetup:
     cfg = load_config(axis_toml)
-    ax = cfg.axes[0]
-    dcfg = DriveConfig.load(plant_toml)
-    port = make_plant(dcfg)
+    return setup_of(cfg.axes[0], cfg.loop.period_s, DriveConfig.load(plant_toml),
+                    str(plant_toml))
+
+
+def setup_of(ax: AxisSection, period: float, dcfg: DriveConfig, where: str,
+             table: str = "plant") -> OfflineSetup:
+    """One axis of a daemon configuration against the plant of one drive (``where``,
+    ``table``: the plant file and the node's table, for the messages)."""
+    port = make_plant(dcfg, where, table)
     plant = getattr(port, "plant", None)
     if not isinstance(plant, Plant):
-        raise InputError(f"{plant_toml}: [plant] model must be a C plant model (two_mass, "
+        raise InputError(f"{where}: [{table}] model must be a C plant model (two_mass, "
                          f"spong, hd_arm) for the offline comparison")
     quantum = dcfg.rated_torque_mNm / 1e6   # 1 per mille of rated torque, N*m
-    return OfflineSetup(ax, cfg.loop.period_s, plant, quantum,
-                        bool(ax.feedforward.enabled))
+    return OfflineSetup(ax, period, plant, quantum, bool(ax.feedforward.enabled))
 
 
 def _feedforward(ax: AxisSection) -> Any:

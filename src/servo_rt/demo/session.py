@@ -20,7 +20,7 @@ from typing import Any
 from servo_rt.daemon.client import ControlClient, ControlError
 from servo_rt.daemon.state import timing_fault
 from servo_rt.demo.bus import axis_config_for
-from servo_rt.demo.moves import WINDOW_END, MoveSpec
+from servo_rt.demo.moves import MOVE_TIME, WINDOW_END, MoveSpec
 
 READY_LINE = "servo-rt: ready"
 
@@ -81,6 +81,7 @@ class DemoSession:
         self.progress = progress
         self.rt_priority = rt_priority
         self.boot_timeout = boot_timeout
+        self.settle_s = WINDOW_END - MOVE_TIME     # s recorded after a move's end
         self.socket = work / "ctl.sock"
         self.drive_log = out / "drive.csv"
         self.record = out / "run.npz"
@@ -89,6 +90,8 @@ class DemoSession:
         self.plant_toml = data_file("plant-sim.toml")
         self.axis_toml = self._axis_config()
         self.plant: subprocess.Popen[bytes] | None = None
+        self.plants: list[tuple[subprocess.Popen[bytes], Path]] = []   # (process, output)
+        self.joints: list[str] = []
         self.daemon: subprocess.Popen[bytes] | None = None
         self.client: ControlClient | None = None
         self.axis_name = "joint1"
@@ -114,46 +117,55 @@ class DemoSession:
 
         cfg = load_config(self.axis_toml)
         self.axis_name = cfg.axes[0].name
+        self.joints = [a.name for a in cfg.axes]
         self.period = cfg.loop.period_s
-        self.progress(f"booting the simulated drive: servo-rt plant --interface {self.interface} "
-                      f"--channel {self.channel} --log {self.drive_log}")
-        with open(self.plant_out, "wb") as fh:
-            self.plant = subprocess.Popen(
-                self._cli("plant", "--interface", self.interface, "--channel", self.channel,
-                          "--config", str(self.plant_toml), "--log", str(self.drive_log),
-                          "--rt-priority", str(self.rt_priority)),
-                stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                start_new_session=True)
+        self._launch_plants()
         self.progress(f"starting the daemon: servo-rt run --config {self.axis_toml} "
                       f"--record {self.record} (NMT reset, boot-up, SDO set-up, PDO mapping)")
-        with open(self.daemon_out, "wb") as fh:
-            self.daemon = subprocess.Popen(
-                self._cli("run", "--config", str(self.axis_toml), "--socket", str(self.socket),
-                          "--record", str(self.record)),
-                stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                start_new_session=True)
+        self.daemon = self._spawn(self._cli("run", "--config", str(self.axis_toml), "--socket",
+                                            str(self.socket), "--record", str(self.record)),
+                                  self.daemon_out)
+        self._wait_ready()
+        self.client = ControlClient(self.socket, timeout=5.0)
+        st = self.client.status()
+        drive_state = str(st["drive"]["state"]).removeprefix("State.")
+        self.progress(f"daemon ready: drive {drive_state}, control socket {self.socket}")
+
+    def _launch_plants(self) -> None:
+        self.progress(f"booting the simulated drive: servo-rt plant --interface {self.interface} "
+                      f"--channel {self.channel} --log {self.drive_log}")
+        self.plant = self._spawn(
+            self._cli("plant", "--interface", self.interface, "--channel", self.channel,
+                      "--config", str(self.plant_toml), "--log", str(self.drive_log),
+                      "--rt-priority", str(self.rt_priority)), self.plant_out)
+        self.plants = [(self.plant, self.plant_out)]
+
+    def _spawn(self, argv: list[str], out: Path) -> subprocess.Popen[bytes]:
+        with open(out, "wb") as fh:
+            return subprocess.Popen(argv, stdout=fh, stderr=subprocess.STDOUT,
+                                    stdin=subprocess.DEVNULL, start_new_session=True)
+
+    def _wait_ready(self) -> None:
+        assert self.daemon is not None
         t_end = time.monotonic() + self.boot_timeout
         while True:
-            if self.plant.poll() is not None:
-                raise DemoFailure(f"the simulated drive (servo-rt plant) exited with status "
-                                  f"{self.plant.returncode} before the daemon was ready; its "
-                                  f"output ({self.plant_out}):\n{_tail(self.plant_out)}")
+            for p, out in self.plants:
+                if p.poll() is not None:
+                    raise DemoFailure(f"the simulated drive (servo-rt plant) exited with status "
+                                      f"{p.returncode} before the daemon was ready; its "
+                                      f"output ({out}):\n{_tail(out)}")
             if self.daemon.poll() is not None:
                 errs = _error_lines(self.daemon_out)
                 why = errs[-1] if errs else f"exit status {self.daemon.returncode}"
                 raise DemoFailure(f"the drive did not boot: {why}\n  daemon output "
                                   f"({self.daemon_out}):\n{_tail(self.daemon_out)}")
             if READY_LINE in self.daemon_out.read_text(errors="replace"):
-                break
+                return
             if time.monotonic() > t_end:
                 raise DemoFailure(f"the daemon was not ready within {self.boot_timeout:g} s "
                                   f"(drive boot-up and SDO set-up); its output "
                                   f"({self.daemon_out}):\n{_tail(self.daemon_out)}")
             time.sleep(0.05)
-        self.client = ControlClient(self.socket, timeout=5.0)
-        st = self.client.status()
-        drive_state = str(st["drive"]["state"]).removeprefix("State.")
-        self.progress(f"daemon ready: drive {drive_state}, control socket {self.socket}")
 
     # ---- moves ----------------------------------------------------------------------------
     def _c(self) -> ControlClient:
@@ -166,77 +178,95 @@ class DemoSession:
 
     def enable(self) -> float:
         """Enable the drive; returns the position the moves start from (rad, motor side)."""
-        self.progress("enabling the drive (CiA 402: shutdown, switch on, enable operation)")
+        return self.enable_all()[self.axis_name]
+
+    def enable_all(self) -> dict[str, float]:
+        """Enable every drive; the references the moves start from, per joint (rad, axis
+        side)."""
+        what = "the drive" if len(self.joints) < 2 else f"the {len(self.joints)} drives"
+        self.progress(f"enabling {what} (CiA 402: shutdown, switch on, enable operation)")
         try:
             self._c().enable()
         except ControlError as exc:
             raise DemoFailure(f"enable failed: {exc.message}") from None
         st = self._c().status()
-        return float(st["axes"][self.axis_name]["reference"])
+        return {n: float(a["reference"]) for n, a in st["axes"].items()}
 
     def run_move(self, spec: MoveSpec, q0: float, n: int, total: int) -> MoveRun:
-        c = self._c()
-        st0 = c.status()
         req = spec.request(q0)
-        fields = {k: v for k, v in req.items() if k != "cmd"}
         target = float(req["waypoints"][0]["q"])
         self.progress(f"move {n}/{total}: {spec.label}, {q0:g} -> {target:g} rad (motor side) "
                       f"in {spec.T:g} s: {_json(req)}")
+        t_start, t_end, wall, notes = self.run_request(req, {self.axis_name: target},
+                                                       f"{n}/{total} ({spec.label})")
+        return MoveRun(spec, q0, target, t_start, t_end, wall, notes)
+
+    def run_request(self, req: dict[str, Any], targets: dict[str, float], what: str
+                    ) -> tuple[float, float, float, list[str]]:
+        """Send one move request and wait until the residual window after it is recorded:
+        (t_start, t_end, wall-clock s, notes). ``targets``: each moving joint's end (rad)."""
+        c = self._c()
+        st0 = c.status()
+        fields = {k: v for k, v in req.items() if k != "cmd"}
+        n_total = what
         wall0 = time.monotonic()
         try:
             rep = c.request("move", **fields)
         except ControlError as exc:
             st = c.status()
             if st["state"] == "FAULT":
-                raise DemoFailure(f"FAULT before move {n}/{total} ({spec.label}): "
-                                  f"{self._fault_text(st)}", timing_fault(st)) from None
-            raise DemoFailure(f"move {n}/{total} ({spec.label}) refused: {exc.message}") from None
+                raise DemoFailure(f"FAULT before move {n_total}: {self._fault_text(st)}",
+                                  timing_fault(st)) from None
+            raise DemoFailure(f"move {n_total} refused: {exc.message}") from None
         t_start, t_end = float(rep["t_start"]), float(rep["t_end"])
         # ticks run = recording rows: wait until the residual window (WINDOW_END s of plant
         # time, i.e. SYNCs, after the start) is in the recording, with a margin
         ticks0 = int(st0["loop"]["ticks"])
-        goal = ticks0 + math.ceil((t_start - float(st0["t"]) + WINDOW_END) / self.period) + 40
+        window_end = max(WINDOW_END, t_end - t_start + self.settle_s)
+        goal = ticks0 + math.ceil((t_start - float(st0["t"]) + window_end) / self.period) + 40
         budget = (goal - ticks0) * self.period * 3 + 5.0
-        run = MoveRun(spec, q0, target, t_start, t_end, 0.0)
+        notes: list[str] = []
         done_reported = False
         stopped = False
         while True:
             st = c.status()
             state = st["state"]
             if state == "FAULT":
-                raise DemoFailure(f"FAULT during move {n}/{total} ({spec.label}): "
-                                  f"{self._fault_text(st)}", timing_fault(st))
-            ax = st["axes"][self.axis_name]
+                raise DemoFailure(f"FAULT during move {n_total}: {self._fault_text(st)}",
+                                  timing_fault(st))
+            axes = {n: st["axes"][n] for n in targets}
             ended = float(st["t"]) >= t_end
             if ended and state == "ENABLED" and not done_reported:
-                self.progress(f"move {n}/{total}: complete (ENABLED), position "
-                              f"{ax['position']:.4f} rad, following error "
-                              f"{ax['following_error']:.2e} rad; recording the residual "
-                              f"vibration to {WINDOW_END:g} s after the start")
+                worst = max(abs(float(a["following_error"])) for a in axes.values())
+                pos = ", ".join(f"{a['position']:.4f}" for a in axes.values())
+                self.progress(f"move {n_total}: complete (ENABLED), position {pos} rad, "
+                              f"following error <= {worst:.2e} rad; recording the residual "
+                              f"vibration to {window_end:g} s after the start")
                 done_reported = True
             window = int(st["loop"]["ticks"]) >= goal
-            if (window and state == "MOVING" and ended and ax["starved"]
-                    and ax["queue_depth"] == 0 and not stopped
-                    and abs(float(ax["reference"]) - target) < 1e-6):
+            if (window and state == "MOVING" and ended and not stopped
+                    and all(a["starved"] and a["queue_depth"] == 0
+                            and abs(float(a["reference"]) - targets[n]) < 1e-6
+                            for n, a in axes.items())):
                 # the daemon keeps a finished trapezoid MOVING: its last segment ends at v = 0
                 # with a = -accel, which the C queue reports as 'starved', not 'hold'
-                run.notes.append("the daemon still reported MOVING (queue 'starved') "
-                                 f"{float(st['t']) - t_end:.2f} s after the trapezoid ended "
-                                 "(its last segment ends with a != 0); sent `stop` to "
-                                 "return to ENABLED")
-                self.progress(f"move {n}/{total}: note: {run.notes[-1]}")
+                notes.append("the daemon still reported MOVING (queue 'starved') "
+                             f"{float(st['t']) - t_end:.2f} s after the trapezoid ended "
+                             "(its last segment ends with a != 0); sent `stop` to "
+                             "return to ENABLED")
+                self.progress(f"move {n_total}: note: {notes[-1]}")
                 c.stop()
                 stopped = True
             if window and state == "ENABLED":
                 break
             if time.monotonic() - wall0 > budget:
-                raise DemoFailure(f"move {n}/{total} ({spec.label}) did not complete within "
+                a = next(iter(axes.values()))
+                raise DemoFailure(f"move {n_total} did not complete within "
                                   f"{budget:.1f} s: daemon state {state}, queue "
-                                  f"{ax['queue_depth']}, starved {ax['starved']}, control "
+                                  f"{a['queue_depth']}, starved {a['starved']}, control "
                                   f"time {float(st['t']):.3f} s (move ends at {t_end:.3f} s)")
             time.sleep(0.02)
-        run.wall_s = time.monotonic() - wall0
-        return run
+        return t_start, t_end, time.monotonic() - wall0, notes
 
     def run_moves(self, specs: Sequence[MoveSpec]) -> list[MoveRun]:
         q = self.enable()
@@ -265,17 +295,16 @@ class DemoSession:
             self.daemon_rc = _terminate(self.daemon, 15.0)
         elif self.daemon is not None:
             self.daemon_rc = self.daemon.returncode
-        if self.plant is not None and self.plant.poll() is None:
-            self.plant_rc = _terminate(self.plant, 5.0)
-        elif self.plant is not None:
-            self.plant_rc = self.plant.returncode
+        rcs = [p.returncode if p.poll() is not None else _terminate(p, 5.0)
+               for p, _ in self.plants]
+        self.plant_rc = max(rcs, key=abs) if rcs else None
 
     def close(self) -> None:
         """Stop whatever still runs (idempotent; for errors and Ctrl-C)."""
         if self.client is not None:
             self.client.close()
             self.client = None
-        for p in (self.daemon, self.plant):
+        for p in (self.daemon, *(p for p, _ in self.plants)):
             if p is not None and p.poll() is None:
                 _terminate(p, 5.0)
 
