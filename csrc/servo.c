@@ -13,6 +13,7 @@
 
 #define NS_PER_S 1000000000LL
 #define SYNC_COB 0x080u
+#define EMCY_COB 0x080u     /* + node-ID */
 
 
 static inline uint32_t ld_acq(const uint32_t *p) { return __atomic_load_n(p, __ATOMIC_ACQUIRE); }
@@ -292,7 +293,9 @@ static void push_frame(srt_servo *S, int32_t bus, const srt_rx_frame *f, int64_t
     st_rel(&S->frm_tail, tail + 1);
 }
 
-/* One received frame of bus b: a TPDO to its axis, our own looped back, or the frame ring. */
+/* One received frame of bus b: a TPDO to its axis, our own looped back, or the frame ring.
+ * An EMCY of an axis' drive (error code != 0: not "error reset") also faults the axis in this
+ * cycle; the frame ring gives its code to the Python side. */
 static void take_frame(srt_servo *S, int32_t b, const srt_rx_frame *f, int64_t stamp,
                        uint32_t *got)
 {
@@ -307,6 +310,9 @@ static void take_frame(srt_servo *S, int32_t b, const srt_rx_frame *f, int64_t s
             srt_canio_take(A->io, (uint32_t)k, f, stamp, &got[i]);
             return;
         }
+        if (f->id == EMCY_COB + (uint32_t)A->io->node_id && f->len == 8
+            && (f->data[0] | f->data[1]) && A->mode != SRT_AX_FAULT && !A->pending_fault)
+            A->pending_fault = SRT_FAULT_EMCY;
         if (B->transport == SRT_CAN_TR_UDPMC && f->id == A->io->rpdo_cob) {
             ++B->own;
             return;

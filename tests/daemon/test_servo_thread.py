@@ -233,6 +233,24 @@ def test_a_fault_command_latches_in_the_next_cycle(rig: Rig) -> None:
     assert fault_name(rig.servo.axis_status(0).fault) == "emcy"
 
 
+def test_an_emcy_of_a_drive_faults_its_group_in_the_cycle_that_reads_it(rig: Rig) -> None:
+    """CiA 301 EMCY (0x080 + node-ID, 8 bytes): error code != 0 faults the axis in the cycle
+    that drains it, before that cycle's RPDOs; code 0 ("error reset") does not."""
+    rig.servo.post("enable")
+    for _ in range(3):
+        rig.cycle({0: tpdo1(SW_OE, 0), 1: tpdo1(SW_OE, 0)})
+    rig.pairs[1].put(0x082, bytes(8))                          # error reset / no error
+    out = rig.cycle({0: tpdo1(SW_OE, 0), 1: tpdo1(SW_OE, 0)})
+    assert _rpdo(out[0])[0] == 0x000F and _rpdo(out[1])[0] == 0x000F
+    rig.pairs[1].put(0x082, bytes.fromhex("1081110000000000"))  # 0x8110 CAN overrun
+    out = rig.cycle({0: tpdo1(SW_OE, 0), 1: tpdo1(SW_OE, 0)})
+    assert _rpdo(out[0]) == (0x0006, 0) and _rpdo(out[1]) == (0x0006, 0)
+    st = rig.servo.status()
+    assert fault_name(st.ax[1].fault) == "emcy" and fault_name(st.ax[0].fault) == "group"
+    assert st.ax[0].fault_tick == st.ax[1].fault_tick == st.cycles
+    assert [cob for _, cob, _, _ in rig.servo.frames()] == [0x082, 0x082]   # Python sees both
+
+
 def test_stale_ticks_hold_the_pid_and_are_counted(rig: Rig) -> None:
     rig.servo.post("enable")
     rig.cycle({0: tpdo1(SW_OE, 0), 1: tpdo1(SW_OE, 0)})

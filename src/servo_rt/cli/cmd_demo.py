@@ -86,6 +86,9 @@ def check(args: argparse.Namespace) -> Path:
     check_memory(f"--dt {args.dt:g}", 2 * (span / args.dt + 2), 3 * 6 * 8, "samples",
                  hint=f"{span:g} s of trajectory; use a larger --dt")
     int_range("--rt-priority", args.rt_priority, 0, 99)
+    if args.robot and args.offline:
+        raise InputError("--robot --offline: the robot demo runs over CAN only (the offline "
+                         "comparison is part of it)")
     if not args.channel:
         raise InputError("--channel: must name a SocketCAN interface, e.g. vcan0")
     if args.out is None:
@@ -108,6 +111,8 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.monotonic()
     out = check(args)
     out.mkdir(parents=args.out is None, exist_ok=True)
+    if args.robot:
+        return run_robot(args, out, t0)
     for line in planner_section(out, args.dt):
         print(line)
     print()
@@ -148,6 +153,47 @@ def run(args: argparse.Namespace) -> int:
     return rc
 
 
+def run_robot(args: argparse.Namespace, out: Path, t0: float) -> int:
+    """The 6-joint arm over three buses: vcan0..vcan2 if they exist, else three udp_multicast
+    groups in a private network namespace."""
+    import subprocess
+    import time
+
+    from servo_rt.demo.bus import choose_bus, vcan_state
+    from servo_rt.demo.robot_config import GROUPS, PORTS
+
+    bus = choose_bus(args.bus, "vcan0")
+    vcans = [f"vcan{b}" for b in range(3)]
+    if bus.kind == "socketcan" and all(vcan_state(v) for v in vcans):
+        from servo_rt.demo.robot import run_robot_stage
+        from servo_rt.demo.stage import Progress
+
+        print("The 6-joint arm over CAN: 3 simulated drive processes + servo daemon on "
+              f"{', '.join(vcans)}", flush=True)
+        return run_robot_stage(out, "socketcan", vcans, [None] * 3, "SocketCAN vcan0..vcan2",
+                               rt_priority=args.rt_priority, progress=Progress(t0))
+    if bus.kind == "socketcan" or not bus.usable:
+        bus = choose_bus("netns", "vcan0")
+    if not bus.usable:
+        print(f"servo-rt demo: the robot demo did not run: {bus.missing}", file=sys.stderr)
+        print("servo-rt demo: run as root (a private network namespace for udp_multicast) or "
+              "create vcan0, vcan1 and vcan2", file=sys.stderr)
+        return 3
+    from servo_rt.bus.netns import netns_command
+
+    print("The 6-joint arm over CAN: 3 simulated drive processes + servo daemon on 3 "
+          "udp_multicast groups in a private network namespace", flush=True)
+    argv = [sys.executable, "-m", "servo_rt.demo.robot", "--out", str(out), "--interface",
+            "udp_multicast", "--channels", ",".join(GROUPS), "--ports",
+            ",".join(map(str, PORTS)), "--bus",
+            "3 udp_multicast groups in a private network namespace", "--rt-priority", str(args.rt_priority), "--t0-offset",
+            f"{time.monotonic() - t0:.3f}"]
+    try:
+        return subprocess.run(netns_command(argv), check=False).returncode
+    except KeyboardInterrupt:
+        return 130
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("demo", help="run the paper's moves and print their numbers",
                        description="Plan the paper's nine points; then run the paper's Fig. 9 "
@@ -167,4 +213,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--rt-priority", type=int, default=70, help="SCHED_FIFO priority of the "
                    "simulated drive process (default 70; the daemon's is in its TOML)")
     p.add_argument("--offline", action="store_true", help="run only the offline parts (no bus)")
+    p.add_argument("--robot", action="store_true", help="the simulated 6-joint arm on 3 CAN "
+                   "buses instead (data/robot6-sim.toml + robot6-plant.toml): a joint-space "
+                   "move out with a trapezoid, back with the septic + feed-forward; per joint "
+                   "residual vibration, tracking, arrival tick; per bus the load")
     p.set_defaults(func=run)

@@ -17,7 +17,7 @@ import tempfile
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 from servo_rt.demo.analysis import (
     METRIC_UNITS,
@@ -39,6 +39,7 @@ from servo_rt.jsonreport import write_json
 
 LEAD_S = 0.02     # s: the offline session starts its first move this long after t = 0
 ATTEMPTS = 3      # sessions at most when one ends in a timing FAULT (a stall of this machine)
+R = TypeVar("R")
 
 
 class Progress:
@@ -229,36 +230,12 @@ def run_stage(out: Path, interface: str, channel: str, bus: str, *, rt_priority:
         return 2
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.monotonic()
-    retried: list[str] = []
-    for attempt in range(1, attempts + 1):
-        with tempfile.TemporaryDirectory(prefix="servo-rt-demo-") as work:
-            session = DemoSession(out, Path(work), interface, channel, progress,
-                                  rt_priority=rt_priority)
-            try:
-                session.start()
-                runs = session.run_moves(SESSION)
-                session.stop()
-            except DemoFailure as exc:
-                session.close()      # the drive and daemon stopped before anything is said
-                if exc.timing is None or attempt == attempts:
-                    for note in retried:
-                        print(f"servo-rt demo: {note}", file=sys.stderr)
-                    print(f"servo-rt demo: error: {exc}", file=sys.stderr, flush=True)
-                    return 1
-                retried.append(f"attempt {attempt} of {attempts} ended in a timing FAULT "
-                               f"({exc.timing})")
-                progress(f"{retried[-1]}: this machine stalled the loop or the drive process "
-                         "longer than the watchdogs allow (a real-time PC does not); the "
-                         "daemon faulted as it must. Starting the session again with a new "
-                         "drive and daemon")
-                continue
-            except KeyboardInterrupt:
-                session.close()
-                print("servo-rt demo: interrupted; drive and daemon stopped", file=sys.stderr)
-                return 130
-            finally:
-                session.close()
-        break
+    got = run_sessions(lambda work: DemoSession(out, work, interface, channel, progress,
+                                                rt_priority=rt_priority),
+                       lambda session: session.run_moves(SESSION), attempts, progress)
+    if isinstance(got, int):
+        return got
+    session, runs, retried = got
     if session.daemon_rc != 0:
         print(f"servo-rt demo: error: the daemon exited with status {session.daemon_rc}; "
               f"see {session.daemon_out}", file=sys.stderr)
@@ -275,6 +252,45 @@ def run_stage(out: Path, interface: str, channel: str, bus: str, *, rt_priority:
         return 1
     report(out, bus, runs, res, session, time.monotonic() - t0, retried)
     return 0
+
+
+def run_sessions(make: Callable[[Path], DemoSession], body: Callable[[DemoSession], R],
+                 attempts: int, progress: Callable[[str], None]
+                 ) -> tuple[DemoSession, R, list[str]] | int:
+    """Start a session (in a fresh work folder), run ``body`` on it, stop it. A session that
+    ends in a timing FAULT (a stall of this machine, see servo_rt.daemon.state.timing_fault)
+    runs again, up to ``attempts`` sessions in all. Returns (the session that ran to the end,
+    what ``body`` returned, the notes of the attempts cut short), or the exit status."""
+    retried: list[str] = []
+    for attempt in range(1, attempts + 1):
+        with tempfile.TemporaryDirectory(prefix="servo-rt-demo-") as work:
+            session = make(Path(work))
+            try:
+                session.start()
+                result = body(session)
+                session.stop()
+            except DemoFailure as exc:
+                session.close()      # the drive and daemon stopped before anything is said
+                if exc.timing is None or attempt == attempts:
+                    for note in retried:
+                        print(f"servo-rt demo: {note}", file=sys.stderr)
+                    print(f"servo-rt demo: error: {exc}", file=sys.stderr, flush=True)
+                    return 1
+                retried.append(f"attempt {attempt} of {attempts} ended in a timing FAULT "
+                               f"({exc.timing})")
+                progress(f"{retried[-1]}: this machine stalled the loop or the drive process "
+                         "longer than the watchdogs allow (a real-time PC does not); the "
+                         "daemon faulted as it must. Starting the session again with new "
+                         "drives and daemon")
+                continue
+            except KeyboardInterrupt:
+                session.close()
+                print("servo-rt demo: interrupted; drive and daemon stopped", file=sys.stderr)
+                return 130
+            finally:
+                session.close()
+        return session, result, retried
+    return 1
 
 
 def main(argv: Sequence[str] | None = None) -> int:
