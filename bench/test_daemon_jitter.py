@@ -17,6 +17,10 @@ hog) are reported, not asserted: a shared VM's latency varies from run to run
 
 SERVO_RT_BENCH_DAEMON_S sets the seconds of streaming (default 30, the issue's minimum; e.g. 5
 for a quick local run); the baselines take as long, split before/after.
+
+``robot``: the same with the simulated 6-joint arm (``--robot``: 6 axes on 3 buses at 1 ms, one
+simulated drive process per bus; issue 10's goal: start p99 within 1.2x of the bare loop's,
+with the hog), the GIL-hog run only.
 """
 from __future__ import annotations
 
@@ -30,7 +34,11 @@ import pytest
 from servo_rt.bus.netns import netns_available
 
 
-def test_daemon_jitter(benchmark, tmp_path):
+VARIANTS = {"axis": [], "robot": ["--robot", "--gil-hog", "on"]}
+
+
+@pytest.mark.parametrize("variant", list(VARIANTS))
+def test_daemon_jitter(benchmark, tmp_path, variant):
     why = netns_available()
     if why is not None:
         pytest.skip(f"bench daemon: {why}")
@@ -41,7 +49,7 @@ def test_daemon_jitter(benchmark, tmp_path):
     def run():
         holder["p"] = subprocess.run(
             [sys.executable, "-m", "servo_rt.cli.main", "bench", "daemon", "--duration",
-             repr(seconds), "--json", str(out), "-q"],
+             repr(seconds), "--json", str(out), "-q", *VARIANTS[variant]],
             capture_output=True, text=True, check=False, timeout=180 + 6 * seconds)
 
     benchmark.pedantic(run, rounds=1, iterations=1)
@@ -56,12 +64,15 @@ def test_daemon_jitter(benchmark, tmp_path):
     results = os.environ.get("BENCH_RESULTS")
     if results:
         os.makedirs(results, exist_ok=True)
-        with open(os.path.join(results, "daemon_jitter.json"), "w") as f:
+        name = "daemon_jitter.json" if variant == "axis" else f"daemon_jitter_{variant}.json"
+        with open(os.path.join(results, name), "w") as f:
             json.dump(doc, f, indent=1)
     names = [r["name"] for r in doc["latency"]]
-    assert names[0] == "bare C" and "servo thread start" in names and \
-        "servo thread, GIL hog start" in names
-    assert doc["daemon"]["socket"]["path"] == "bus socket"
+    assert names[0] == "bare C" and "servo thread, GIL hog start" in names
+    if variant == "axis":
+        assert "servo thread start" in names
+    if variant == "axis":
+        assert doc["daemon"]["socket"]["path"] == "bus socket"
     assert doc["daemon"]["socket + GIL hog"]["gil_hogs"] > 0
     for path, cl in doc["client"].items():
         if cl["fault"]:  # reported (the figures cover the stream up to it), not failed

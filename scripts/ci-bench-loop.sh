@@ -3,7 +3,7 @@
 #   servo-rt bench loop    bare C loop vs the C servo thread (idle, beside a GIL hog) vs cyclictest
 #   servo-rt bench daemon  the real daemon while a client streams waypoints and polls
 #                          status, GIL hog off and on, beside the bare loop and cyclictest
-#                          (root: private netns)
+#                          (root: private netns); the same for the 6-joint arm (--robot)
 # Seconds: SERVO_RT_CI_BENCH_S (default 5 per scenario / of streaming). JSON and PNG go to
 # out/bench/ (BENCH_RESULTS). The figures are reported, never asserted: the exit status is
 # non-zero only if a benchmark could not run at all.
@@ -22,6 +22,10 @@ echo "== servo-rt bench daemon (${S} s streaming) =="
 if [ "$(id -u)" = 0 ]; then
     $PY -m servo_rt.cli.main bench daemon --duration "$S" --idle 2 -q \
         --json "$OUT/daemon-jitter.json" --plot "$OUT/daemon-jitter.png" || rc=1
+    echo
+    echo "== servo-rt bench daemon --robot (6 axes on 3 buses at 1 ms, ${S} s streaming) =="
+    $PY -m servo_rt.cli.main bench daemon --robot --gil-hog on --duration "$S" --idle 2 -q \
+        --json "$OUT/daemon-jitter-robot.json" || rc=1
 else
     echo "skipped: needs root for a private network namespace (udp_multicast)"
 fi

@@ -203,6 +203,17 @@ def stream_waypoint(i: int, q0: float, amp: float, freq: float, dt: float) -> di
     return wp
 
 
+def joint_waypoint(i: int, q0s: Sequence[float], amp: float, freq: float, dt: float
+                   ) -> dict[str, Any]:
+    """:func:`stream_waypoint` for several joints at once (a joint-space waypoint)."""
+    wp = stream_waypoint(i, 0.0, amp, freq, dt)
+    out: dict[str, Any] = {"q": [q + wp["q"] for q in q0s], "T": dt}
+    for k in ("v", "a", "j"):
+        if k in wp:
+            out[k] = [wp[k]] * len(q0s)
+    return out
+
+
 @dataclass
 class ClientLog:
     """What the client did, in CLOCK_MONOTONIC ns (the daemon's clock)."""
@@ -260,7 +271,9 @@ def stream(sock: str, duration_s: float, *, status_hz: float = 20.0, dt: float =
     stop = threading.Event()
     with ControlClient(sock, timeout=5.0) as c:
         st = c.status()
-        q0 = float(next(iter(st["axes"].values()))["position"])
+        names = list(st["axes"])
+        q0s = [float(st["axes"][n]["position"]) for n in names]
+        q0 = q0s[0]
         tick0 = int(st["loop"]["ticks"])
         poller = threading.Thread(target=_status_poller, args=(sock, status_hz, stop, log),
                                   name="status-poller", daemon=True)
@@ -276,10 +289,14 @@ def stream(sock: str, duration_s: float, *, status_hz: float = 20.0, dt: float =
                 if now >= t_end:
                     break
                 if dt > 0 and planned - now < lookahead_s:
-                    wp = stream_waypoint(i, q0, amp, freq, dt)
                     t0 = time.monotonic_ns()
                     try:
-                        c.request("append", waypoints=[wp], more=True)
+                        if len(names) == 1:
+                            c.request("append", waypoints=[stream_waypoint(i, q0, amp, freq,
+                                                                           dt)], more=True)
+                        else:          # every joint the same wave about its own start
+                            c.request("append", joints=names, more=True, waypoints=[
+                                joint_waypoint(i, q0s, amp, freq, dt)])
                     except ControlError as exc:
                         log.errors.append(f"append {i}: {exc}")
                         if exc.code in ("state", "connection", "timeout"):
@@ -583,11 +600,32 @@ def _tail(path: Path, n: int = 15) -> str:
         return ""
 
 
+def plant_commands(cfg: Any, plant_config: str | None) -> list[list[str]]:
+    """The ``servo-rt plant`` processes the daemon configuration needs: with a [[nodes]] plant
+    file one per bus (bus b = the b-th of [[buses]]), else the example drive for axis 1."""
+    py = sys.executable
+    if plant_config is None:
+        from servo_rt.drive.config import example_plant_config_path
+
+        cmd = [py, "-m", "servo_rt.cli.main", "plant", "--interface", str(cfg.bus.interface),
+               "--channel", str(cfg.bus.channel), "--node-id", str(cfg.axes[0].node_id)]
+        plant_toml = example_plant_config_path()
+        return [cmd + (["--config", str(plant_toml)] if plant_toml.is_file() else [])]
+    out = []
+    for b, bus in enumerate(cfg.buses):
+        port = bus.options.get("port")
+        out.append([py, "-m", "servo_rt.cli.main", "plant", "--interface", str(bus.interface),
+                    "--channel", str(bus.channel), "--config", plant_config, "--bus", str(b),
+                    *(["--port", str(port)] if port is not None else [])])
+    return out
+
+
 def _daemon_phase(work: Path, config: str | None, period_s: float, duration_s: float,
                   idle_s: float, priority: int, cpu: int, plant_priority: int,
                   status_hz: float, append_dt: float, switch_interval_s: float | None,
                   control_priority: int, say: Callable[[str], None],
-                  fast: bool | None = None, hog: bool = False
+                  fast: bool | None = None, hog: bool = False,
+                  plant_config: str | None = None
                   ) -> tuple[dict[str, Any], ClientLog, int, int, int]:
     """Plant + daemon + client; the daemon's samples and the tick windows."""
     from servo_rt.daemon.client import ControlClient
@@ -603,15 +641,9 @@ def _daemon_phase(work: Path, config: str | None, period_s: float, duration_s: f
     samples = work / f"daemon-samples-{tag}.npz"
     record = int((idle_s + duration_s + 60.0) / period_s)
     py = sys.executable
-    plant_cmd = [py, "-m", "servo_rt.cli.main", "plant", "--interface", str(cfg.bus.interface),
-                 "--channel", str(cfg.bus.channel), "--node-id", str(cfg.axes[0].node_id)]
-    from servo_rt.drive.config import example_plant_config_path
-
-    plant_toml = example_plant_config_path()
-    if plant_toml.is_file():
-        plant_cmd += ["--config", str(plant_toml)]
+    plant_cmds = plant_commands(cfg, plant_config)
     if plant_priority:
-        plant_cmd += ["--rt-priority", str(plant_priority)]
+        plant_cmds = [cmd + ["--rt-priority", str(plant_priority)] for cmd in plant_cmds]
     daemon_cmd = [py, "-m", "servo_rt.bench.daemon_jitter", "serve", "--config", cfg_path,
                   "--socket", sock, "--samples", str(samples), "--record", str(record),
                   "--priority", str(priority), "--cpu", str(cpu),
@@ -622,19 +654,22 @@ def _daemon_phase(work: Path, config: str | None, period_s: float, duration_s: f
         daemon_cmd += ["--control-priority", str(control_priority)]
     if hog:
         daemon_cmd += ["--gil-hog"]
-    plant = daemon = None
+    plants: list[subprocess.Popen[bytes]] = []
+    daemon = None
     mask = os.sched_getaffinity(0)
     try:
-        say(f"daemon: starting the simulated drive and the daemon ({cfg.bus.interface} "
-            f"{cfg.bus.channel})")
+        say(f"daemon: starting {len(plant_cmds)} simulated drive process(es) and the daemon "
+            f"({len(cfg.axes)} axes on {', '.join(f'{b.interface} {b.channel}' for b in cfg.buses)})")
         # with --cpu the loop has that CPU to itself: the simulated drive (which a real
         # installation does not have on its PC) and this client run on the others
         off = other_cpus(cpu) if cpu >= 0 else None
-        plant = _spawn(plant_cmd, work / f"plant-{tag}.log", off)
+        for b, cmd in enumerate(plant_cmds):
+            plants.append(_spawn(cmd, work / f"plant-{tag}-{b}.log", off))
         time.sleep(1.0)
-        if plant.poll() is not None:
-            raise RuntimeError(f"servo-rt plant exited ({plant.returncode}):\n"
-                               f"{_tail(work / f'plant-{tag}.log')}")
+        for b, plant in enumerate(plants):
+            if plant.poll() is not None:
+                raise RuntimeError(f"servo-rt plant exited ({plant.returncode}):\n"
+                                   f"{_tail(work / f'plant-{tag}-{b}.log')}")
         daemon = _spawn(daemon_cmd, work / f"daemon-{tag}.log")
         deadline = time.monotonic() + 30.0
         while not os.path.exists(sock):
@@ -659,7 +694,8 @@ def _daemon_phase(work: Path, config: str | None, period_s: float, duration_s: f
                                f"{_tail(work / f'daemon-{tag}.log')}")
     finally:
         _end(daemon)
-        _end(plant)
+        for plant in plants:
+            _end(plant)
         os.sched_setaffinity(0, mask)
     z = np.load(samples)
     data = {k: z[k] for k in z.files}
@@ -709,7 +745,8 @@ def run_session(period_s: float = 0.0005, duration_s: float = 30.0, *,
                 control_priority: int = 0,
                 config: str | None = None, cyclictest: bool = True,
                 paths: Sequence[str] = ("socket",), hog: Sequence[bool] = (False, True),
-                progress: Callable[[str], None] | None = None) -> DaemonBenchReport:
+                progress: Callable[[str], None] | None = None,
+                plant_config: str | None = None) -> DaemonBenchReport:
     """The whole benchmark; must run where the configured bus may be opened (see module doc).
 
     ``paths``: the daemon runs once per entry and per ``hog`` setting ("socket": the servo
@@ -748,7 +785,8 @@ def run_session(period_s: float = 0.0005, duration_s: float = 30.0, *,
                         runs.append((name, hog_on, *_daemon_phase(
                             work, config, period_s, duration_s, idle_s, priority, cpu,
                             plant_priority, status_hz, append_dt, switch_interval_s,
-                            control_priority, say, fast=PATHS[name], hog=hog_on)))
+                            control_priority, say, fast=PATHS[name], hog=hog_on,
+                            plant_config=plant_config)))
                 continue
             say(f"{phase}: bare C loop ({n_half} ticks)")
             bare_parts.append(run_bare(period_s, n_half, rt))

@@ -112,10 +112,10 @@ def _daemon_argv(args: argparse.Namespace) -> list[str]:
     if args.baseline is not None:
         out += ["--baseline", repr(args.baseline)]
     out += ["--path", args.path, "--gil-hog", args.gil_hog]
-    for opt in ("config", "json", "plot", "samples"):
+    for opt in ("config", "plant_config", "json", "plot", "samples"):
         v = getattr(args, opt)
         if v is not None:
-            out += [f"--{opt}", str(Path(v).resolve())]
+            out += [f"--{opt.replace('_', '-')}", str(Path(v).resolve())]
     if args.no_cyclictest:
         out.append("--no-cyclictest")
     if args.quiet:
@@ -131,9 +131,29 @@ def run_daemon(args: argparse.Namespace) -> int:
 
     int_range("--priority", args.priority, 0, 99)
     int_range("--plant-priority", args.plant_priority, 0, 99)
+    if args.robot:
+        if args.config is not None or args.plant_config is not None:
+            raise InputError("--robot: the 6-joint arm's own files; give --robot or "
+                             "--config/--plant-config")
+        from servo_rt.demo.robot_config import shipped_paths
+
+        plant, daemon = shipped_paths()
+        args.config, args.plant_config = str(daemon), str(plant)
+        args.robot = False                   # the re-run inside the namespace gets the files
+    if args.period is None:
+        from servo_rt.daemon.config import example_config_path, load_config
+
+        args.period = load_config(input_file("--config", args.config)
+                                  if args.config else example_config_path()).loop.period_s
     if args.period > 0.1:
         raise InputError(f"--period: {args.period} s is not a servo period (<= 0.1 s)")
     non_negative("--idle", args.idle)
+    if args.plant_config is not None:
+        from servo_rt.drive.config import PlantFile
+
+        if args.config is None:
+            raise InputError("--plant-config: give the daemon --config of those nodes too")
+        PlantFile.load(input_file("--plant-config", args.plant_config))
     _cpu(args.cpu)
     _outputs(args)
     paths = _paths(args.path)
@@ -176,7 +196,8 @@ def run_daemon(args: argparse.Namespace) -> int:
                             idle_s=args.idle, priority=args.priority, cpu=args.cpu,
                             plant_priority=args.plant_priority, status_hz=args.status_hz,
                             config=args.config, cyclictest=not args.no_cyclictest,
-                            paths=paths, hog=hogs, progress=progress)
+                            paths=paths, hog=hogs, progress=progress,
+                            plant_config=args.plant_config)
     if args.samples is not None:
         report.write_samples(args.samples)
         print(f"wrote {args.samples}", file=sys.stderr)
@@ -229,8 +250,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     dp = bsub.add_parser("daemon", help="jitter of the real daemon loop while a client streams",
                          description=DAEMON_DOC,
                          formatter_class=argparse.RawDescriptionHelpFormatter)
-    dp.add_argument("--period", type=_positive(float, "--period"), default=0.0005,
-                    help="loop period in s; must match [loop].period_s (default 0.0005)")
+    dp.add_argument("--period", type=_positive(float, "--period"), default=None,
+                    help="loop period in s; must match [loop].period_s (default: the "
+                         "configuration's, 0.0005 for the example)")
     dp.add_argument("--duration", type=_positive(float, "--duration"), default=30.0,
                     help="s of streaming (default 30, the issue's minimum)")
     dp.add_argument("--baseline", type=_positive(float, "--baseline"), default=None,
@@ -258,6 +280,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     dp.add_argument("--gil-hog", default="both",
                     help="the GIL-hog phase: 'off', 'on' or 'both' (one run without, then one "
                          "with; default both)")
+    dp.add_argument("--robot", action="store_true",
+                    help="the simulated 6-joint arm: 6 axes on 3 buses at 1 ms "
+                         "(data/robot6-sim.toml, one simulated drive process per bus from "
+                         "data/robot6-plant.toml)")
+    dp.add_argument("--plant-config", metavar="PLANT.toml",
+                    help="a [[nodes]] plant file: one simulated drive process per bus of "
+                         "--config (bus b = its b-th [[buses]] table)")
     dp.add_argument("--config", help="daemon axis.toml (default: the example for the "
                     "simulated drive, udp_multicast)")
     dp.add_argument("--no-cyclictest", action="store_true", help="skip cyclictest")
