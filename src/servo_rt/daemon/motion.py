@@ -224,8 +224,7 @@ class MotionControl:
                     opts = dataclasses.replace(opts, accel=opts.accel / scale**2)
                 if opts.ramp is not None:
                     opts = dataclasses.replace(opts, ramp=opts.ramp * scale)
-            planned = [self._plan(j, None, (j.axis.queue_end[1], 0.0, 0.0, 0.0), t0, plan[j.name],
-                                  opts) for j in subset]
+            planned = self.plan(plan, t0, opts)
             self._commit(planned, opts)
             self.sm.move()
             t_end = max(p.plan_end[0] for p in planned)
@@ -233,6 +232,14 @@ class MotionControl:
             return {**self.reply(), "t_start": t0, "t_end": t_end,
                     "segments": sum(len(p.table) for p in planned),
                     "joints": [j.name for j in subset], **extra}
+
+    def plan(self, plan: Mapping[str, Sequence[Waypoint]], t0: float, opts: MoveOptions
+             ) -> list[_Planned]:
+        """Each named joint's move from rest where its queue ends, all from ``t0`` with the
+        same durations: planned and checked against the joint's limits, nothing committed
+        (CommandRefused naming the joint if one does not fit)."""
+        return [self._plan(j, None, (j.axis.queue_end[1], 0.0, 0.0, 0.0), t0, plan[j.name],
+                           opts) for j in (self.by_name[n] for n in plan)]
 
     def _time_scale(self, subset: Sequence[Joint], t0: float,
                     plan: Mapping[str, Sequence[Waypoint]], opts: MoveOptions) -> float:
