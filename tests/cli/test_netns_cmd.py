@@ -25,8 +25,8 @@ def test_only_loopback_inside_and_the_background_stops_with_the_command(tmp_path
     mark = tmp_path / "bg-alive"
     bg = f"while true; do touch {mark}; sleep 0.1; done"
     p = subprocess.run([SERVO_RT, "netns", "--bg", bg, "--bg-delay", "0.3", "--", "sh", "-c",
-                        "ip -o link show | awk -F': ' '{print $2}'; ip route show table all "
-                        "| grep -c 224.0.0.0/4; exit 7"],
+                        ("ip -o link show | awk -F': ' '{print $2}'; ip route show table all "
+                         "| grep -c 224.0.0.0/4; exit 7")],
                        capture_output=True, text=True, timeout=60, check=False)
     assert p.returncode == 7, p.stderr
     lines = p.stdout.split()
