@@ -371,7 +371,8 @@ def offline_run(config: Path, table: Any, k_first: int, n: int, *, tau_quantum: 
 
 
 def run_guest_in_vm(guest: Path, tmp_path: Path, name: str, timeout: float,
-                    args: Sequence[str] = ()) -> tuple[Any, Path, str]:
+                    args: Sequence[str] = (), ifaces: Sequence[str] = ("vcan0",)
+                    ) -> tuple[Any, Path, str]:
     """Run a guest script (``guest --out DIR *args``) in one VM with vcan0 and candump, with
     this checkout's servo_rt on its path; keep its files in out/hil/<name>/ and the candump
     log in out/hil/candump-<name>.log (copied before any assert, so they survive a failure).
@@ -388,7 +389,7 @@ def run_guest_in_vm(guest: Path, tmp_path: Path, name: str, timeout: float,
         "PYTHONUNBUFFERED": "1",
     }
     r = run_in_vm([sys.executable, str(guest), "--out", str(out), *args], rwdir=tmp_path,
-                  timeout=timeout, env=env, cwd=tmp_path)
+                  timeout=timeout, env=env, cwd=tmp_path, ifaces=ifaces)
     output = f"exit {r.returncode} after {r.duration:.1f} s\n--- stdout\n{r.stdout}\n" \
              f"--- stderr\n{r.stderr}"
     keep_root = REPO / "out" / "hil"

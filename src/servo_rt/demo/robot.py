@@ -39,7 +39,7 @@ from servo_rt.demo.analysis import (
     sync_offset,
 )
 from servo_rt.demo.moves import MoveSpec
-from servo_rt.demo.robot_config import GROUPS, PORTS, shipped_paths
+from servo_rt.demo.robot_config import GROUPS, PERIOD, Timeouts, config_text, shipped_paths
 from servo_rt.demo.session import DemoSession
 from servo_rt.demo.stage import ATTEMPTS, Progress, run_sessions
 from servo_rt.jsonreport import write_json
@@ -101,9 +101,12 @@ class RobotSession(DemoSession):
 
     def __init__(self, out: Path, work: Path, interface: str, channels: Sequence[str],
                  ports: Sequence[int | None], progress: Callable[[str], None], *,
-                 rt_priority: int = 70, boot_timeout: float = 40.0) -> None:
+                 rt_priority: int = 70, boot_timeout: float = 40.0,
+                 period: float | None = None, timeouts: Timeouts | None = None) -> None:
         self.channels = list(channels)
         self.ports = list(ports)
+        self.period_override = period
+        self.timeouts = timeouts
         super().__init__(out, work, interface, channels[0], progress, rt_priority=rt_priority,
                          boot_timeout=boot_timeout)
         self.plant_toml, _ = shipped_paths()
@@ -112,17 +115,18 @@ class RobotSession(DemoSession):
         self.settle_s = SETTLE
 
     def _axis_config(self) -> Path:
-        _, shipped = shipped_paths()
-        if self.interface == "udp_multicast":
+        """The shipped configuration, or one generated the same way for other buses, another
+        period or other watchdogs (a VM)."""
+        from servo_rt.drive.config import PlantFile
+
+        plant, shipped = shipped_paths()
+        if (self.interface == "udp_multicast" and self.period_override is None
+                and self.timeouts is None and self.channels == list(GROUPS)):
             return shipped
-        text = shipped.read_text()
-        for b, group in enumerate(GROUPS):
-            text = text.replace(f'interface = "udp_multicast"\nchannel = "{group}"',
-                                f'interface = "{self.interface}"\nchannel = '
-                                f'"{self.channels[b]}"')
-            text = text.replace(f"options = {{ port = {PORTS[b]} }}\n", "")
         path = self.work / "robot6.toml"
-        path.write_text(text)
+        path.write_text(config_text(PlantFile.load(plant), self.period_override or PERIOD,
+                                    interface=self.interface, channels=self.channels,
+                                    timeouts=self.timeouts or Timeouts()))
         return path
 
     def drive_log_of(self, bus: int, joint: str) -> Path:

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import math
 import sys
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -40,6 +41,16 @@ GROUPS = ("239.74.163.2", "239.74.163.3", "239.74.163.4")
 PORTS = (43120, 43121, 43122)                      # one UDP port per bus (IP_MULTICAST_ALL)
 RATED_SPEED = 314.0                                # rad/s motor side: 3000 rpm servo motors
 SOCKET = "/tmp/servo-rt-robot6.sock"
+
+
+@dataclass(frozen=True)
+class Timeouts:
+    """Watchdogs of the generated configuration (defaults: a shared VM, at 1 ms)."""
+
+    heartbeat_s: float = 0.5          # s without a drive's heartbeat before FAULT
+    sync_s: float = 0.2               # s without SYNC before the drive faults (0x2010)
+    feedback_ticks: int = 20          # ticks without a TPDO before FAULT
+    following_error_rad: float = 5.0  # rad, motor side
 
 
 @dataclass(frozen=True)
@@ -88,7 +99,7 @@ def _num(x: float) -> str:
     return repr(float(x))
 
 
-def _axis_lines(j: RobotJoint, period: float) -> list[str]:
+def _axis_lines(j: RobotJoint, period: float, to: Timeouts) -> list[str]:
     d = j.drive
     tm = j.params.two_mass()
     pid = joint_pid(j, period)
@@ -107,8 +118,10 @@ def _axis_lines(j: RobotJoint, period: float) -> list[str]:
         'side = "motor"',
         f"gear_ratio = {_num(j.gear)}{' ' * 8}# 0x6091",
         f"rated_torque_nm = {_num(d.rated_torque_mNm / 1000)}        # N*m (0x6076)",
-        "heartbeat_timeout_s = 0.5       # s: a shared VM stalls; 0.1 on a motion-control PC",
-        "sync_timeout_s = 0.2            # s without SYNC before the drive faults (0x2010)",
+        (f"heartbeat_timeout_s = {_num(to.heartbeat_s)}       # s: a shared VM stalls; 0.1 on a "
+        "motion-control PC"),
+        (f"sync_timeout_s = {_num(to.sync_s)}            # s without SYNC before the drive "
+        "faults (0x2010)"),
         "",
         "[axes.encoder]",
         f"counts_per_rev = {d.encoder_counts}      # 0x608F:1, per motor revolution",
@@ -139,15 +152,19 @@ def _axis_lines(j: RobotJoint, period: float) -> list[str]:
         f"acceleration_rad_s2 = {_num(round(acc, -1))}",
         "jerk_rad_s3 = 1.0e8",
         f"torque_nm = {_num(tau_max)}    # the drive's peak (0x6072 x 0x6076)",
-        "following_error_rad = 5.0",
+        f"following_error_rad = {_num(to.following_error_rad)}",
         "torque_saturation_s = 0.2",
     ]
 
 
-def config_text(pf: PlantFile, period: float = PERIOD, plant_name: str = "robot6-plant.toml"
-                ) -> str:
+def config_text(pf: PlantFile, period: float = PERIOD, plant_name: str = "robot6-plant.toml",
+                *, interface: str = "udp_multicast", channels: Sequence[str] = GROUPS,
+                timeouts: Timeouts = Timeouts(), socket: str = SOCKET) -> str:
+    """The daemon configuration (TOML text); bus b on ``channels[b]`` (udp_multicast: the
+    port ``PORTS[b]`` too)."""
     joints = robot_joints(pf)
     buses = sorted({j.bus for j in joints})
+    to = timeouts
     lines = [
         "# servo-rt daemon configuration of the simulated 6-joint arm (data/" + plant_name + "):",
         "# six harmonic-drive joints on three CAN buses, two per bus, the servo cycle at",
@@ -168,12 +185,13 @@ def config_text(pf: PlantFile, period: float = PERIOD, plant_name: str = "robot6
         "cpu = -1",
         "mlockall = true",
         "switch_interval_s = 0.00002",
-        "feedback_timeout_ticks = 20     # a shared VM; 3 on a motion-control PC",
+        (f"feedback_timeout_ticks = {to.feedback_ticks}     # a shared VM; 3 on a motion-control "
+        "PC"),
         "tpdo_wait = 0.9",
         'exchange = "auto"',
         "",
         "[control]",
-        f'socket = "{SOCKET}"',
+        f'socket = "{socket}"',
         "mode = 0o660",
         "max_line_bytes = 65536",
         "max_clients = 16",
@@ -184,11 +202,12 @@ def config_text(pf: PlantFile, period: float = PERIOD, plant_name: str = "robot6
         "ring_s = 10.0",
     ]
     for b in buses:
-        lines += ["", "[[buses]]", f'name = "can{b}"', 'interface = "udp_multicast"',
-                  f'channel = "{GROUPS[b]}"', "bitrate = 1000000",
-                  f"options = {{ port = {PORTS[b]} }}"]
+        lines += ["", "[[buses]]", f'name = "can{b}"', f'interface = "{interface}"',
+                  f'channel = "{channels[b]}"', "bitrate = 1000000"]
+        if interface == "udp_multicast":
+            lines.append(f"options = {{ port = {PORTS[b]} }}")
     for j in joints:
-        lines += _axis_lines(j, period)
+        lines += _axis_lines(j, period, to)
     return "\n".join(lines) + "\n"
 
 
