@@ -29,7 +29,6 @@ from typing import Any
 import numpy as np
 
 from servo_rt.demo.analysis import (
-    AlignmentError,
     DriveLog,
     Trace,
     can_trace,
@@ -41,7 +40,7 @@ from servo_rt.demo.analysis import (
 from servo_rt.demo.moves import MoveSpec
 from servo_rt.demo.robot_config import GROUPS, PERIOD, Timeouts, config_text, shipped_paths
 from servo_rt.demo.session import DemoSession
-from servo_rt.demo.stage import ATTEMPTS, Progress, run_sessions
+from servo_rt.demo.stage import ATTEMPTS, Progress, stage
 from servo_rt.jsonreport import write_json
 
 #: the joint-space path, link side (rad): the out move's distance per joint
@@ -369,33 +368,13 @@ def plot_joints(res: Mapping[str, Any], session: RobotSession, path: Path) -> Pa
 def run_robot_stage(out: Path, interface: str, channels: Sequence[str],
                     ports: Sequence[int | None], bus: str, *, rt_priority: int = 70,
                     progress: Progress | None = None, attempts: int = ATTEMPTS) -> int:
-    from servo_rt.bus import netns_is_private
-
-    progress = progress or Progress()
-    if interface == "udp_multicast" and not netns_is_private():
-        print("servo-rt demo: error: refusing udp_multicast outside a private network "
-              "namespace (it would send multicast onto the network)", file=sys.stderr)
-        return 2
-    out.mkdir(parents=True, exist_ok=True)
-    t0 = time.monotonic()
-    got = run_sessions(lambda work: RobotSession(out, work, interface, channels, ports,
-                                                 progress, rt_priority=rt_priority),
-                       lambda s: s.run_robot_moves(), attempts, progress)  # type: ignore[attr-defined]
-    if isinstance(got, int):
-        return got
-    session, runs, retried = got
-    assert isinstance(session, RobotSession)
-    if session.daemon_rc != 0:
-        print(f"servo-rt demo: error: the daemon exited with status {session.daemon_rc}; "
-              f"see {session.daemon_out}", file=sys.stderr)
-        return 1
-    try:
-        res = analyse(session, runs, progress)
-    except (AlignmentError, OSError) as exc:
-        print(f"servo-rt demo: error: cannot analyse the robot run: {exc}", file=sys.stderr)
-        return 1
-    report(out, bus, runs, res, session, time.monotonic() - t0, retried)
-    return 0
+    say = progress or Progress()
+    return stage(out, interface,
+                 lambda work: RobotSession(out, work, interface, channels, ports, say,
+                                           rt_priority=rt_priority),
+                 lambda s: s.run_robot_moves(), analyse,
+                 lambda s, runs, res, t, retried: report(out, bus, runs, res, s, t, retried),
+                 say, attempts)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

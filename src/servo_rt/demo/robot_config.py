@@ -91,7 +91,7 @@ def robot_joints(pf: PlantFile) -> list[RobotJoint]:
 def joint_pid(j: RobotJoint, period: float = PERIOD) -> PidDesign:
     tau_max = j.params.tau_max
     cfg = TuneConfig(dt=period, i_limit_nm=min(tau_max, max(0.3, 2.0 * j.gravity_nm)),
-                     out_limit_nm=tau_max)
+                     out_limit_nm=tau_max, f_max_hz=min(TuneConfig.f_max_hz, 0.4 / period))
     return design_pid(j.model, cfg, delay=1)
 
 

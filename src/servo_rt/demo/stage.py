@@ -40,6 +40,8 @@ from servo_rt.jsonreport import write_json
 LEAD_S = 0.02     # s: the offline session starts its first move this long after t = 0
 ATTEMPTS = 3      # sessions at most when one ends in a timing FAULT (a stall of this machine)
 R = TypeVar("R")
+A = TypeVar("A")
+S = TypeVar("S", bound=DemoSession)
 
 
 class Progress:
@@ -221,18 +223,31 @@ def run_stage(out: Path, interface: str, channel: str, bus: str, *, rt_priority:
     """The bus part of the demo. A session that ends in a timing FAULT (a stall of this
     machine, see servo_rt.daemon.state.timing_fault) runs again, up to ``attempts`` sessions
     in all; the report names the attempts that were cut short. Any other failure ends it."""
+    progress = progress or Progress()
+    return stage(out, interface,
+                 lambda work: DemoSession(out, work, interface, channel, progress,
+                                          rt_priority=rt_priority),
+                 lambda session: session.run_moves(SESSION), analyse,
+                 lambda session, runs, res, t, retried: report(out, bus, runs, res, session, t,
+                                                               retried),
+                 progress, attempts)
+
+
+def stage(out: Path, interface: str, make: Callable[[Path], S], body: Callable[[S], R],
+          analyse_fn: Callable[[S, R, Callable[[str], None]], A],
+          report_fn: Callable[[S, R, A, float, list[str]], Any],
+          progress: Callable[[str], None], attempts: int = ATTEMPTS) -> int:
+    """A demo's bus part: the sessions (:func:`run_sessions`), the checks of what the daemon
+    left, the analysis and the report; the exit status."""
     from servo_rt.bus import netns_is_private
 
-    progress = progress or Progress()
     if interface == "udp_multicast" and not netns_is_private():
         print("servo-rt demo: error: refusing udp_multicast outside a private network "
               "namespace (it would send multicast onto the network)", file=sys.stderr)
         return 2
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.monotonic()
-    got = run_sessions(lambda work: DemoSession(out, work, interface, channel, progress,
-                                                rt_priority=rt_priority),
-                       lambda session: session.run_moves(SESSION), attempts, progress)
+    got = run_sessions(make, body, attempts, progress)
     if isinstance(got, int):
         return got
     session, runs, retried = got
@@ -245,18 +260,18 @@ def run_stage(out: Path, interface: str, channel: str, bus: str, *, rt_priority:
               file=sys.stderr)
         return 1
     try:
-        res = analyse(session, runs, progress)
-    except AlignmentError as exc:
-        print(f"servo-rt demo: error: cannot line up the drive log and the recording: {exc}",
+        res = analyse_fn(session, runs, progress)
+    except (AlignmentError, OSError) as exc:
+        print(f"servo-rt demo: error: cannot line up the drive logs and the recording: {exc}",
               file=sys.stderr)
         return 1
-    report(out, bus, runs, res, session, time.monotonic() - t0, retried)
+    report_fn(session, runs, res, time.monotonic() - t0, retried)
     return 0
 
 
-def run_sessions(make: Callable[[Path], DemoSession], body: Callable[[DemoSession], R],
+def run_sessions(make: Callable[[Path], S], body: Callable[[S], R],
                  attempts: int, progress: Callable[[str], None]
-                 ) -> tuple[DemoSession, R, list[str]] | int:
+                 ) -> tuple[S, R, list[str]] | int:
     """Start a session (in a fresh work folder), run ``body`` on it, stop it. A session that
     ends in a timing FAULT (a stall of this machine, see servo_rt.daemon.state.timing_fault)
     runs again, up to ``attempts`` sessions in all. Returns (the session that ran to the end,
