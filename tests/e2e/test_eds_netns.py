@@ -19,6 +19,8 @@ import re
 import signal
 import subprocess
 import tomllib
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from importlib.resources import files
 from pathlib import Path
@@ -38,6 +40,7 @@ from .daemon_helpers import (
     Stalled,
     axis_config,
     retry_stalls,
+    wait_for,
 )
 from .test_daemon_netns import LOCKSTEP  # in lockstep: a VM stall is a late tick, no fault
 
@@ -64,13 +67,18 @@ class EdsRig(Rig):
                                    stdout=out, stderr=subprocess.STDOUT)
 
 
-def inspect_live(ns: Any, eds: str) -> tuple[str, dict[str, Any]]:
-    """``servo-rt drive inspect`` against the running plant: its text and its TOML block."""
+def run_inspect(ns: Any, eds: str, *extra: str) -> str:
+    """``servo-rt drive inspect`` against the running plant (node 1): its output."""
     r = ns.run([SERVO_RT, "drive", "inspect", "--eds", eds, "--interface", "udp_multicast",
-                "--channel", CHANNEL, "--node-id", "1", "--timeout", "6"],
+                "--channel", CHANNEL, "--node-id", "1", "--timeout", "6", *extra],
                capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stdout + r.stderr
-    text, _, block = r.stdout.partition("# --- a configuration to start from")
+    return str(r.stdout)
+
+
+def inspect_live(ns: Any, eds: str) -> tuple[str, dict[str, Any]]:
+    """The inspector's text and its TOML block, read from the live node."""
+    text, _, block = run_inspect(ns, eds).partition("# --- a configuration to start from")
     return text, tomllib.loads(block.split("\n", 1)[1])
 
 
@@ -90,10 +98,21 @@ def daemon_config(eds: str, mode: str, live: dict[str, Any]) -> str:
     return text
 
 
-def start_rig(ns: Any, tmp: Path, eds: str) -> EdsRig:
+@contextmanager
+def plant_rig(tmp: Path, eds: str) -> Iterator[tuple[Any, EdsRig]]:
+    """A namespace with the plant impersonating ``eds`` running; the daemon is the test's."""
     tmp.mkdir(parents=True, exist_ok=True)
-    return EdsRig(ns=ns, tmp=tmp, config=tmp / "axis.toml", socket=tmp / "control.sock",
-                  drive_log=tmp / "drive.csv", record=tmp / "run.npz", eds=eds)
+    with NetNamespace() as ns:
+        r = EdsRig(ns=ns, tmp=tmp, config=tmp / "axis.toml", socket=tmp / "control.sock",
+                   drive_log=tmp / "drive.csv", record=tmp / "run.npz", eds=eds)
+        try:
+            r.start_plant()
+            yield ns, r
+        finally:
+            for p in (r.daemon, r.plant):
+                if p is not None and p.poll() is None:
+                    ns.stop(p)
+            r.close()
 
 
 @pytest.mark.parametrize(("name", "mode", "expect"), [
@@ -107,32 +126,24 @@ def test_boot_configure_and_move(tmp_path: Path, name: str, mode: str,
     eds = str(EDS_DIR / f"{name}.eds")
 
     def scenario(attempt: int) -> dict[str, Any]:
-        with NetNamespace() as ns:
-            r = start_rig(ns, tmp_path / f"try{attempt}", eds)
-            try:
-                r.start_plant()
-                text, live = inspect_live(ns, eds)
-                layout = next(ln for ln in text.splitlines() if ln.startswith(f"  {mode} "))
-                assert "fits:" in layout and all(e in layout for e in expect), layout
-                r.config.write_text(daemon_config(eds, mode, live))
-                r.start_daemon()
-                r.ctl("enable")
-                reply = json.loads(r.ctl("move", f"{MOVE_Q!r}:{MOVE_T!r}").stdout)
-                assert reply["state"] == "MOVING", reply
-                r.wait_state(("ENABLED",))
-                r.wait_status(lambda st: st["t"] >= reply["t_end"] + HOLD_S, 60.0, "the hold")
-                status = r.status()
-                if timing_fault(status):
-                    raise Stalled(timing_fault(status))
-                assert r.signal_daemon(signal.SIGTERM) == 0, r.daemon_output()
-                assert r.stop_plant() == 0, r.plant_output()
-                return {"status": status, "drive": r.drive_rows(), "reply": reply,
-                        "daemon": r.daemon_output(), "live": live}
-            finally:
-                for p in (r.daemon, r.plant):
-                    if p is not None and p.poll() is None:
-                        ns.stop(p)
-                r.close()
+        with plant_rig(tmp_path / f"try{attempt}", eds) as (ns, r):
+            text, live = inspect_live(ns, eds)
+            layout = next(ln for ln in text.splitlines() if ln.startswith(f"  {mode} "))
+            assert "fits:" in layout and all(e in layout for e in expect), layout
+            r.config.write_text(daemon_config(eds, mode, live))
+            r.start_daemon()
+            r.ctl("enable")
+            reply = json.loads(r.ctl("move", f"{MOVE_Q!r}:{MOVE_T!r}").stdout)
+            assert reply["state"] == "MOVING", reply
+            r.wait_state(("ENABLED",))
+            r.wait_status(lambda st: st["t"] >= reply["t_end"] + HOLD_S, 60.0, "the hold")
+            status = r.status()
+            if timing_fault(status):
+                raise Stalled(timing_fault(status))
+            assert r.signal_daemon(signal.SIGTERM) == 0, r.daemon_output()
+            assert r.stop_plant() == 0, r.plant_output()
+            return {"status": status, "drive": r.drive_rows(), "reply": reply,
+                    "daemon": r.daemon_output(), "live": live}
 
     data, notes = retry_stalls(scenario)
     drv, st = data["drive"], data["status"]
@@ -158,41 +169,27 @@ def test_the_inspected_block_runs_as_is(tmp_path: Path, name: str) -> None:
     eds = str(EDS_DIR / f"{name}.eds")
 
     def scenario(attempt: int) -> dict[str, Any]:
-        with NetNamespace() as ns:
-            r = start_rig(ns, tmp_path / f"try{attempt}", eds)
-            try:
-                r.start_plant()
-                out = ns.run([SERVO_RT, "drive", "inspect", "--eds", eds, "--interface",
-                              "udp_multicast", "--channel", CHANNEL, "--node-id", "1",
-                              "--timeout", "6", "--toml"],
-                             capture_output=True, text=True, timeout=120)
-                assert out.returncode == 0, out.stdout + out.stderr
-                r.config.write_text(out.stdout)
-                r.socket = Path(tomllib.loads(out.stdout)["control"]["socket"])
-                d_out = open(r.tmp / "daemon.out", "wb")  # noqa: SIM115 (closed in close())
-                r._files.append(d_out)
-                r.daemon = ns.popen([SERVO_RT, "run", "--config", str(r.config)],
-                                    stdout=d_out, stderr=subprocess.STDOUT)
-                from .daemon_helpers import wait_for
+        with plant_rig(tmp_path / f"try{attempt}", eds) as (ns, r):
+            block = run_inspect(ns, eds, "--toml")
+            r.config.write_text(block)
+            r.socket = Path(tomllib.loads(block)["control"]["socket"])
+            d_out = open(r.tmp / "daemon.out", "wb")  # noqa: SIM115 (closed in close())
+            r._files.append(d_out)
+            r.daemon = ns.popen([SERVO_RT, "run", "--config", str(r.config)],
+                                stdout=d_out, stderr=subprocess.STDOUT)
+            def up() -> bool:
+                if r.daemon is not None and r.daemon.poll() is not None:
+                    raise AssertionError(f"servo-rt run exited ({r.daemon.returncode}):\n"
+                                         f"{r.daemon_output()}")
+                return "servo-rt: ready" in r.daemon_output()
 
-                def up() -> bool:
-                    if r.daemon is not None and r.daemon.poll() is not None:
-                        raise AssertionError(f"servo-rt run exited ({r.daemon.returncode}):\n"
-                                             f"{r.daemon_output()}")
-                    return "servo-rt: ready" in r.daemon_output()
-
-                wait_for(up, 60.0, what="the daemon's ready line")
-                r.ctl("enable")
-                st = r.wait_state(("ENABLED",))
-                if timing_fault(st):
-                    raise Stalled(timing_fault(st))
-                assert r.signal_daemon(signal.SIGTERM) == 0, r.daemon_output()
-                return {"status": st, "config": out.stdout}
-            finally:
-                for p in (r.daemon, r.plant):
-                    if p is not None and p.poll() is None:
-                        ns.stop(p)
-                r.close()
+            wait_for(up, 60.0, what="the daemon's ready line")
+            r.ctl("enable")
+            st = r.wait_state(("ENABLED",))
+            if timing_fault(st):
+                raise Stalled(timing_fault(st))
+            assert r.signal_daemon(signal.SIGTERM) == 0, r.daemon_output()
+            return {"status": st, "config": block}
 
     data, _ = retry_stalls(scenario)
     assert data["status"]["state"] == "ENABLED" and data["status"]["fault"] is None
