@@ -56,6 +56,8 @@ class DriveLink:
         self.cx: CyclicExchange | None = None
         self._emcy: list[str] = []
         self.master.emcy.on_emcy = self._on_emcy
+        self._bootups = 0            # boot-ups of the node seen up to the end of the set-up
+        self.rebooted = False        # a boot-up came after the set-up: not configured now
 
     # ---- set-up (before the loop) -----------------------------------------------------------
     def boot(self, timeout: float = 6.0) -> Scaling:
@@ -68,7 +70,32 @@ class DriveLink:
         self.cx = m.start_cyclic()
         self.scaling = scaling
         self._emcy.clear()  # what the drive said while booting is not a fault of the loop
+        self._bootups = self._bootup_count()
         return scaling
+
+    def _bootup_count(self) -> int:
+        n = self.master.heartbeat.nodes.get(self.axis.node_id)
+        return n.bootups if n is not None else 0
+
+    def new_bootup(self) -> bool:
+        """True once for a boot-up of the drive after its set-up (it was reset or rebooted:
+        it lost its configuration and is pre-operational); :attr:`rebooted` stays set until
+        :meth:`reconfigure`."""
+        n = self._bootup_count()
+        if n <= self._bootups:
+            return False
+        self._bootups = n
+        self.rebooted = True
+        return True
+
+    def reconfigure(self) -> None:
+        """Configure a rebooted drive again by SDO (the mainline thread dispatches the replies)
+        and start it (NMT start): what :meth:`boot` does after the boot-up."""
+        scaling = self.cia.configure()
+        self._check_scaling(scaling)
+        self.cia.start()
+        self._bootups = self._bootup_count()
+        self.rebooted = False
 
     def exchange(self, fd: int, udp: object = None) -> PdoExchange:
         """The drive's cyclic exchange for the servo thread (after :meth:`boot`): its PDO

@@ -44,7 +44,7 @@ from servo_rt.daemon.recorder import Recorder
 from servo_rt.daemon.rt import CpuDmaLatency, keep_off_cpu
 from servo_rt.daemon.sdnotify import LoopWatchdog, SdNotifier
 from servo_rt.daemon.servo import ServoSettings, ServoThread, fault_name
-from servo_rt.daemon.state import FaultReason, State, StateMachine
+from servo_rt.daemon.state import CommandRefused, FaultReason, State, StateMachine
 from servo_rt.daemon.telemetry import TelemetryRing
 from servo_rt.daemon.transport import BusEndpoint, bus_endpoint
 from servo_rt.errors import InputError
@@ -66,6 +66,7 @@ class AxisLink:
     bus: str
     exchange: PdoExchange | None = None
     emcy_detail: str = ""
+    reboot_detail: str = ""                      # a boot-up seen while operational
     fault_pending_since: float | None = None     # a drive fault waiting for its EMCY
 
 
@@ -151,11 +152,28 @@ class Daemon:
         return self.motion.quick_stop(axis)
 
     def fault_reset(self, axis: str | None) -> dict[str, Any]:
+        for al in self.links:
+            if al.link.rebooted and self.sm.state is State.FAULT:
+                self._reconfigure(al)
         reply = self.motion.fault_reset(axis)
         for al in self.links:
-            al.emcy_detail = ""
+            al.emcy_detail = al.reboot_detail = ""
             al.fault_pending_since = None
         return reply
+
+    def _reconfigure(self, al: AxisLink) -> None:
+        """A drive that rebooted gets no torque before it is configured again."""
+        from canopen.sdo.exceptions import SdoError
+
+        from servo_rt.canopen.master import MasterError
+
+        node = al.joint.cfg.node_id
+        try:
+            al.link.reconfigure()
+        except (MasterError, SdoError, InputError, TimeoutError, OSError) as exc:
+            raise CommandRefused(f"fault-reset: drive {node} ({al.joint.name}) rebooted and "
+                                 f"could not be configured again: {exc}") from None
+        log.info("drive %d (%s) rebooted: configured again", node, al.joint.name)
 
     def telemetry(self) -> TelemetryRing | None:
         return self.ring
@@ -254,10 +272,18 @@ class Daemon:
             node = al.joint.cfg.node_id
             codes = al.link.new_emcy()
             if codes:
-                al.emcy_detail = f"EMCY {', '.join(codes)} from node {node}"
+                # each code once, with its count: a storm of EMCYs is one line
+                said = ", ".join(c if codes.count(c) == 1 else f"{c} (x{codes.count(c)})"
+                                 for c in dict.fromkeys(codes))
+                al.emcy_detail = f"EMCY {said} from node {node}"
                 al.fault_pending_since = None
                 if self.sm.state is not State.FAULT:
                     self.servo.post("fault", al.joint.index, lib.SRT_FAULT_EMCY)
+            if al.link.new_bootup():
+                al.reboot_detail = f"boot-up from node {node} while operational (the drive " \
+                                   f"rebooted: not configured)"
+                if self.sm.state is not State.FAULT:
+                    self.servo.post("fault", al.joint.index, lib.SRT_FAULT_EXTERNAL)
             if self.sm.state is not State.FAULT and al.link.heartbeat_lost():
                 self.servo.post("fault", al.joint.index, lib.SRT_FAULT_HEARTBEAT)
 
@@ -335,7 +361,9 @@ class Daemon:
         name = fault_name(code)
         lim = j.cfg.limits
         value = float(a.fault_value)         # latched in the cycle of the fault
-        if name == "feedback-lost":
+        if code == lib.SRT_FAULT_EXTERNAL and al.reboot_detail:
+            name, detail = "drive-rebooted", al.reboot_detail
+        elif name == "feedback-lost":
             detail = f"no TPDO for {int(value)} ticks"
         elif name == "following-error":
             detail = f"|{value:.6g}| rad > {lim.following_error_rad:g} rad"

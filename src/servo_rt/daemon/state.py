@@ -36,6 +36,7 @@ class FaultReason(enum.Enum):
     DRIVE_FAULT = "drive-fault"              # statusword fault bit
     EMCY = "emcy"                            # emergency message from the drive
     HEARTBEAT_LOST = "heartbeat-lost"        # no heartbeat within the timeout
+    DRIVE_REBOOTED = "drive-rebooted"        # boot-up while operational: not configured
     OVERRUN = "overrun"                      # too many loop overruns in a row
     INTERNAL = "internal"                    # an error inside servo-rt
 
