@@ -149,6 +149,8 @@ class Injector:
         self._rx: dict[str, socket.socket] = {}
         self._tx: socket.socket | None = None
         self._tx_port = -1
+        if schedule.arm == "start":
+            self.arm()
 
     # ------------------------------------------------------------------ set-up
     def open(self) -> None:
@@ -156,8 +158,6 @@ class Injector:
                     "up": open_receiver(self.sides["down"])}       # from the drive
         self._tx = open_sender()
         self._tx_port = self._tx.getsockname()[1]
-        if self.schedule.arm == "start":
-            self.arm()
 
     def close(self) -> None:
         for s in (*self._rx.values(), self._tx):
