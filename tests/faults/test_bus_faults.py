@@ -86,9 +86,28 @@ def _no_timing_fault_before(r: FaultRig, what: str) -> None:
         raise Stalled(f"FAULT before {what}: {st['fault']}")
 
 
+def _fault_then_move_again(r: FaultRig) -> tuple[dict[str, Any], dict[str, Any], float]:
+    """enable, move, arm the injector; wait for the FAULT; fault-reset, enable, a 10 rad move
+    from where the arm is, 0.5 s of hold. (the FAULT status, the status after, the start
+    position of the second move)"""
+    r.ctl("enable")
+    _move(r)
+    r.arm()
+    st = r.wait_state(("FAULT",), stalls=False)
+    r.ctl("fault-reset")
+    r.ctl("enable")
+    q0 = r.status()["axes"]["joint1"]["position"]
+    again = _move(r, q0 + 10.0, 0.5)
+    r.wait_state(("ENABLED",))
+    after = r.wait_status(lambda s: s["t"] >= again["t_end"] + 0.5, what="the hold")
+    return st, after, q0
+
+
 # ============================================================================ TPDO loss
 def _loss_run(tmp: Path, rate: float, seed: int) -> dict[str, Any]:
-    window = MOVE_TICKS + 500              # the move and 1 s of hold
+    """Loss from the arm for WINDOW SYNCs (5 s: the move, whenever ``ctl move`` lands, and
+    its hold); the status before the arm and after the window bracket it."""
+    window = 2500
     sched = {"arm": "signal", "seed": seed,
              "rule": [{"name": "loss", "action": "drop", "direction": "up",
                        "function": "tpdo1", "rate": rate, "syncs": [0, window]}]}
@@ -99,8 +118,9 @@ def _loss_run(tmp: Path, rate: float, seed: int) -> dict[str, Any]:
             before = r.status()
             r.arm()
             reply = _move(r)
-            after = r.wait_status(lambda s: s["t"] >= before["t"] + (window + 50) * PERIOD,
-                                  what="the loss window")
+            after = r.wait_status(lambda s: s["t"] >= max(reply["t_end"] + 1.0, before["t"] +
+                                                          (window + 50) * PERIOD),
+                                  timeout=120, what="the loss window")
             if after["state"] != "ENABLED":
                 raise AssertionError(after)
             summary, rec, drv = _finish(r)
@@ -121,7 +141,7 @@ def test_tpdo_loss_is_counted_and_below_the_threshold(tmp_path: Path, rate: floa
     c = s["rules"]["loss"]
     drops = [_tick(s, i) for i in c["actions_at"]]
     assert c["dropped"] == len(drops) >= 1, c
-    assert c["matched"] >= MOVE_TICKS, c          # every TPDO1 of the window went through it
+    assert c["matched"] >= 2400, c                # every TPDO1 of the window went through it
     # what must happen: each lost TPDO1 (the answer to SYNC k) leaves tick k+1 without its
     # position, and the daemon's resync runs one more stale tick (k+2, it takes the next TPDO1
     # for a late one): never fed to the PID, no fault below feedback_timeout_ticks
@@ -159,17 +179,7 @@ def test_bus_silence_faults_zero_torque_and_recovers(tmp_path: Path, fault_table
 
     def scenario(attempt: int) -> tuple[Any, ...]:
         with NetNamespace() as ns, fault_rig(ns, tmp_path, sched, name=f"try{attempt}") as r:
-            r.ctl("enable")
-            _move(r)
-            r.arm()
-            st = r.wait_state(("FAULT",), stalls=False)
-            # after the fault: reset, enable, move again
-            r.ctl("fault-reset")
-            r.ctl("enable")
-            q0 = r.status()["axes"]["joint1"]["position"]
-            again = _move(r, q0 + 10.0, 0.5)
-            after = r.wait_state(("ENABLED",))
-            after = r.wait_status(lambda s: s["t"] >= again["t_end"] + 0.5, what="the hold")
+            st, after, q0 = _fault_then_move_again(r)
             summary, rec, drv = _finish(r)
         if st["fault"]["reason"] != "feedback-lost":
             raise AssertionError(st)
@@ -220,17 +230,8 @@ def test_drive_reboot_mid_move_faults_and_needs_configuration(tmp_path: Path,
 
     def scenario(attempt: int) -> tuple[Any, ...]:
         with NetNamespace() as ns, fault_rig(ns, tmp_path, sched, over, f"try{attempt}") as r:
-            r.ctl("enable")
-            _move(r)
-            r.arm()
-            st = r.wait_state(("FAULT",), stalls=False)
             # fault-reset configures the rebooted drive again; then it moves
-            r.ctl("fault-reset")
-            r.ctl("enable")
-            q0 = r.status()["axes"]["joint1"]["position"]
-            again = _move(r, q0 + 10.0, 0.5)
-            r.wait_state(("ENABLED",))
-            after = r.wait_status(lambda s: s["t"] >= again["t_end"] + 0.5, what="the hold")
+            st, after, q0 = _fault_then_move_again(r)
             out = r.daemon_output()
             summary, rec, drv = _finish(r)
         if st["fault"]["reason"] != "drive-rebooted":
@@ -450,6 +451,8 @@ def test_duplicated_reordered_corrupted_frames(tmp_path: Path, fault_table: Any)
     assert end["state"] == "ENABLED" and end["fault"] is None, end
     assert abs(end["axes"]["joint1"]["position"] - MOVE[0]) < 0.5
     n_bad = sum(len(v) for v in bad.values())
+    stale = set(np.flatnonzero(fresh == 0))
+    lost_ticks = len({k + j for v in bad.values() for k in v for j in (1, 2)} & stale)
     fault_table.add("duplicated / reordered TPDO1", injected=c["dup"]["duplicated"] +
                     c["reorder"]["reordered"], detected=0, ticks=[],
                     torque_zero="no fault (harmless)", recovered="yes: move completed",
@@ -458,4 +461,5 @@ def test_duplicated_reordered_corrupted_frames(tmp_path: Path, fault_table: Any)
                     detected=n_bad + 1, ticks=[1] * n_bad,
                     torque_zero="no fault (stale ticks, SDO retried)",
                     recovered="yes: move completed",
-                    lost=f"{n_bad} frames, {n_bad}+ stale ticks")
+                    lost=f"{n_bad} frames, {lost_ticks} stale ticks (the lost TPDO1's and "
+                         f"the resync's), recording complete")
