@@ -260,12 +260,18 @@ class _Table:
         return v
 
 
+def _named(src: str, kind: str, i: int, data: Mapping[str, Any],
+           known: set[str]) -> tuple[_Table, str]:
+    """The ``i``-th [[kind]] table, its keys checked; errors name it by index and name."""
+    _known(src, f"{kind}[{i}].", data, known)
+    t = _Table(src, f"{kind}[{i}].", data)
+    name = t.string("name", f"{kind}{i}")
+    t.where = f"{kind}[{i}] ({name})."
+    return t, name
+
+
 def _rule(src: str, i: int, data: Mapping[str, Any]) -> Rule:
-    where = f"rule[{i}]."
-    _known(src, where, data, _RULE)
-    t = _Table(src, where, data)
-    name = t.string("name", f"rule{i}")
-    t.where = f"rule[{i}] ({name})."
+    t, name = _named(src, "rule", i, data, _RULE)
     action = t.choice("action", "", ACTIONS) if "action" in data else None
     if action is None:
         raise t.fail("action", f"missing (one of {', '.join(ACTIONS)})")
@@ -286,11 +292,7 @@ def _rule(src: str, i: int, data: Mapping[str, Any]) -> Rule:
 
 
 def _injection(src: str, i: int, data: Mapping[str, Any]) -> Injection:
-    where = f"inject[{i}]."
-    _known(src, where, data, _INJECT)
-    t = _Table(src, where, data)
-    name = t.string("name", f"inject{i}")
-    t.where = f"inject[{i}] ({name})."
+    t, name = _named(src, "inject", i, data, _INJECT)
     if "kind" not in data:
         raise t.fail("kind", f"missing (one of {', '.join(INJECTIONS)})")
     kind = t.choice("kind", "", INJECTIONS)
