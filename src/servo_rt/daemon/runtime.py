@@ -304,9 +304,11 @@ class Daemon:
         """The status block as state-machine events (a copy taken after the last command the
         control thread posted, and after its last push)."""
         m = self.motion
-        if int(st.cmd_gen) < m.min_gen:
-            return
         with self.lock:
+            # under the lock: a command posted after ``st`` was copied (a fault-reset) has
+            # raised min_gen, and ``st`` is then stale
+            if int(st.cmd_gen) < m.min_gen:
+                return
             state = self.sm.state
             faulted = [al for al in self.links if st.ax[al.joint.index].fault]
             if faulted and state is not State.FAULT:
