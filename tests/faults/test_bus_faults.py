@@ -392,7 +392,7 @@ def test_sync_counter_jump(tmp_path: Path, fault_table: Any) -> None:
         assert abs(end["axes"]["joint1"]["position"] - MOVE[0]) < 0.5, "the move completes"
     fault_table.add("SYNC counter jump +10 mid-move", injected=1, detected=len(ticks),
                     ticks=ticks, torque_zero=outcome,
-                    recovered="by fault-reset" if ticks else "yes",
+                    recovered="fault latched (reset not tried here)" if ticks else "yes: move completed",
                     lost=f"the drive's time: {extra} periods stepped blind, the arm "
                          f"{abs(seen):.3g} rad ahead")
 
