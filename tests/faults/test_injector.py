@@ -224,3 +224,12 @@ def test_cli_bad_arguments_are_one_line(tmp_path: Path, args: list[str], message
     assert r.returncode == 2, r
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and message in lines[0] and "Traceback" not in r.stderr, r.stderr
+
+
+def test_the_shipped_example_schedule_loads() -> None:
+    from importlib.resources import files
+
+    s = Schedule.load(str(files("servo_rt.data") / "faults-example.toml"))
+    assert [r.name for r in s.rules] == ["tpdo1-loss", "silence", "late-rpdo"]
+    assert [(j.kind, j.towards) for j in s.injections] == [("emcy", "up"),
+                                                           ("nmt_reset", "down")]
