@@ -219,6 +219,58 @@ def test_bus_silence_faults_zero_torque_and_recovers(tmp_path: Path, fault_table
                     lost=f"{c['dropped']} frames, {detect} stale ticks, recording complete")
 
 
+# ============================================================================ late TPDO
+def test_tpdo_late_past_the_next_one(tmp_path: Path, fault_table: Any) -> None:
+    """TPDO1 of SYNC k delayed 2.5 periods: it comes after the TPDO1 of a later SYNC, which
+    no CAN wire can do (one node's frames leave in order) but UDP can. Tick k+1 is stale
+    (its wait of 0.9 periods ends first). When the late one comes in, the servo thread takes
+    the last TPDO1 decoded: in some cycles the PID gets the position of SYNC k as fresh,
+    one or two periods old (TPDO1 carries no counter to tell). Asserted: every fresh tick
+    around a late TPDO1 holds the drive's position of SYNC j-1 or, at most 2 periods older,
+    of SYNC k; no fault. Measured: how often, and the move's final error (the old positions
+    upset the PID far more than as many lost ones: docs/faults.md)."""
+    sched = {"arm": "signal", "rule": [{"name": "late", "action": "delay", "periods": 2.5,
+                                        "direction": "up", "function": "tpdo1",
+                                        "every": 25, "frames": [0, 400]}]}
+
+    def scenario(attempt: int) -> tuple[Any, ...]:
+        with NetNamespace() as ns, fault_rig(ns, tmp_path, sched, name=f"try{attempt}") as r:
+            r.ctl("enable")
+            reply = _move(r)
+            r.arm()
+            r.wait_state(("ENABLED",))
+            end = r.wait_status(lambda s: s["t"] >= reply["t_end"] + 1.0, what="the hold")
+            summary, rec, drv = _finish(r)
+        return end, summary, rec, drv
+
+    (end, s, rec, drv), notes = retry_stalls(scenario)
+    _check_recording(rec)
+    from tests.e2e.daemon_helpers import RAD_PER_COUNT
+
+    late = [_tick(s, i) for i in s["rules"]["late"]["actions_at"]]
+    counts = np.round(rec["q"] / RAD_PER_COUNT)
+    pc = drv["position_counts"]          # row j: the drive's position at SYNC j
+    ages: list[int] = []
+    for k in late:
+        assert rec["fresh"][k + 1] == 0, k       # tick k+1: no answer to SYNC k in time
+        for j in (k + 2, k + 3):
+            if rec["fresh"][j] and counts[j] != pc[j - 1]:
+                assert counts[j] == pc[k], (k, j)      # the late one: SYNC k's position
+                ages.append(j - 1 - k)
+    err = end["axes"]["joint1"]["position"] - MOVE[0]
+    print(f"\n{'; '.join(notes) or 'no retries'}")
+    print(f"{len(late)} TPDO1 late by 2.5 periods: {len(ages)} ticks took SYNC k's position "
+          f"as fresh (periods old: {sorted(ages)}); final error {err:.3g} rad")
+    assert len(late) >= 10 and all(a in (1, 2) for a in ages)
+    assert end["state"] == "ENABLED" and end["fault"] is None
+    fault_table.add("TPDO1 late 2.5 periods (after a later one)", injected=len(late),
+                    detected=len(late), ticks=[1] * len(late),
+                    torque_zero="no fault (stale tick)",
+                    recovered=f"move ended, final error {abs(err):.3g} rad",
+                    lost=f"{len(late)} stale ticks; {len(ages)} ticks fed a position 1-2 "
+                         f"periods old as fresh")
+
+
 # ============================================================================ drive reboot
 def test_drive_reboot_mid_move_faults_and_needs_configuration(tmp_path: Path,
                                                               fault_table: Any) -> None:
