@@ -258,13 +258,27 @@ static void apply_one(srt_servo_axis *A, const srt_servo_cmd *c)
     }
 }
 
+/* Take axis i's excitation request (its slot was filled before the command was posted). */
+static void take_excite(srt_servo *S, int32_t i)
+{
+    srt_servo_axis *A = &S->axis[i];
+    A->exc = S->exc_req[i];
+    A->exc_state = A->exc.n ? SRT_EXC_ARMED : SRT_EXC_IDLE;
+    A->exc_limit = SRT_EXC_LIMIT_NONE;
+    A->exc_first = A->exc_index = 0;
+    A->exc_value = 0.0;
+    __atomic_store_n(&S->exc_req_busy[i], 0, __ATOMIC_RELEASE);
+}
+
 static void apply_commands(srt_servo *S)
 {
     uint32_t head = S->cmd_head;
     const uint32_t tail = ld_acq(&S->cmd_tail);
     while (head != tail) {
         const srt_servo_cmd *c = &S->cmd[head & (SRT_SERVO_CMD_CAP - 1)];
-        if (c->axis < 0) {
+        if (c->kind == SRT_CMD_EXCITE) {
+            if (c->axis >= 0 && c->axis < S->n_axes) take_excite(S, c->axis);
+        } else if (c->axis < 0) {
             for (int32_t i = 0; i < S->n_axes; ++i) apply_one(&S->axis[i], c);
         } else if (c->axis < S->n_axes) {
             apply_one(&S->axis[c->axis], c);
@@ -381,6 +395,72 @@ static void receive(srt_servo *S, int64_t t_start, uint32_t *got, int32_t *bus_e
     }
 }
 
+/* Before the tick: an armed excitation starts at its tick (its gains first). */
+static void excite_begin(srt_servo_axis *A, uint64_t index)
+{
+    if (A->exc_state != SRT_EXC_ARMED || index < A->exc.start_index) return;
+    if (index > A->exc.start_index) {
+        A->exc_state = SRT_EXC_LATE;
+        return;
+    }
+    if (A->exc.set_pid) A->ax->pid.p = A->exc.pid;
+    A->exc_state = SRT_EXC_ACTIVE;
+    A->exc_first = index;
+}
+
+/* After the tick: the limits, then this tick's excitation added to the command. */
+static void excite_end(srt_servo_axis *A, uint64_t index)
+{
+    A->exc_tau = 0.0;
+    if (A->exc_state != SRT_EXC_ACTIVE) return;
+    srt_servo_excite *E = &A->exc;
+    const uint64_t k = index - E->start_index;
+    A->exc_index = index;
+    srt_can_result *r = &A->res;
+    if (k >= E->n) {
+        A->exc_state = SRT_EXC_DONE;
+        return;
+    }
+    if (A->mode != SRT_AX_RUN || !r->ticked || r->tick_rc < 0 || r->guard) {
+        A->exc_state = SRT_EXC_ABORTED;
+        return;
+    }
+    const double q = A->io->meas, exc = E->table[k];
+    const double cmd = A->out.tau + exc;
+    int32_t limit = SRT_EXC_LIMIT_NONE;
+    double value = 0.0;
+    if (!(fabs(q - E->center) <= E->window)) {
+        limit = SRT_EXC_LIMIT_WINDOW;
+        value = q - E->center;
+    } else if (!(fabs(A->v_meas) <= E->v_max)) {
+        limit = SRT_EXC_LIMIT_VELOCITY;
+        value = A->v_meas;
+    } else if (!(fabs(cmd) <= E->tau_max)) {
+        limit = SRT_EXC_LIMIT_TORQUE;
+        value = cmd;
+    }
+    if (limit != SRT_EXC_LIMIT_NONE) {
+        /* this tick sends no torque; from the next one the loop holds where the axis is */
+        const srt_state h = {.q = q};
+        srt_queue_reset(&A->ax->queue, r->t, &h);
+        A->out.tau = 0.0;
+        r->torque_permille = 0;
+        A->exc_state = SRT_EXC_STOPPED;
+        A->exc_limit = limit;
+        A->exc_value = value;
+        return;
+    }
+    int32_t permille = 0;
+    if (srt_canio_permille(A->io, cmd, &permille) != SRT_OK) {
+        A->exc_state = SRT_EXC_ABORTED;
+        return;
+    }
+    A->out.tau = cmd;
+    A->exc_tau = exc;
+    r->torque_permille = permille;
+    if (k + 1 == E->n) A->exc_state = SRT_EXC_DONE;
+}
+
 static void step_axis(srt_servo *S, int32_t i, double t, uint32_t got)
 {
     srt_servo_axis *A = &S->axis[i];
@@ -400,7 +480,11 @@ static void step_axis(srt_servo *S, int32_t i, double t, uint32_t got)
         cw_idle = SRT_CWV_QUICK_STOP;
     memset(&A->res, 0, sizeof A->res);
     A->res.t = t;
+    const uint64_t index = (uint64_t)llround(t / S->period_s);
+    excite_begin(A, index);
     srt_canio_step(io, A->ax, &A->out, t, run, A->engaged, cw_idle, got, &A->res);
+    A->v_meas = (double)io->fb.velocity * io->rad_per_count / (io->link_side ? io->gear_ratio : 1.0);
+    excite_end(A, index);
     const srt_can_result *r = &A->res;
     A->engaged = r->ticked && r->tick_rc >= 0;
     if (r->ticked) ++A->ticks;
@@ -518,6 +602,12 @@ static void publish(srt_servo *S, const srt_tick_timing *tm, double t, int64_t s
         a->ticks = A->ticks;
         a->tpdos = io->stats.tpdos;
         a->incomplete = io->stats.incomplete;
+        a->v_meas = A->v_meas;
+        a->exc_state = A->exc_state;
+        a->exc_limit = A->exc_limit;
+        a->exc_first = A->exc_first;
+        a->exc_index = A->exc_index;
+        a->exc_value = A->exc_value;
     }
     __atomic_store_n(&st->seq, seq + 2, __ATOMIC_RELEASE);
 }
@@ -557,6 +647,10 @@ static void record(srt_servo *S, const srt_tick_timing *tm, int64_t sync_ns)
         o->fresh = A->res.fresh;
         o->stale = A->res.stale;
         o->guard = A->res.guard;
+        o->v_meas = A->v_meas;
+        o->tau_exc = A->exc_tau;
+        o->torque_permille = A->res.torque_permille;
+        o->exc_state = A->exc_state;
         ++tail;
     }
     st_rel(&S->tel_tail, tail);
@@ -668,15 +762,43 @@ int srt_servo_stop(srt_servo *S)
 }
 
 /* ------------------------------------------------------------------------------ the rings */
-int srt_servo_post(srt_servo *S, const srt_servo_cmd *cmd)
+static int post_cmd(srt_servo *S, const srt_servo_cmd *cmd)
 {
-    if (!S || !cmd || cmd->kind < SRT_CMD_ENABLE || cmd->kind > SRT_CMD_HOLD) return SRT_E_ARG;
-    if (cmd->axis < -1 || cmd->axis >= S->n_axes) return SRT_E_ARG;
     const uint32_t tail = S->cmd_tail;
     if (tail - ld_acq(&S->cmd_head) >= SRT_SERVO_CMD_CAP) return SRT_E_FULL;
     S->cmd[tail & (SRT_SERVO_CMD_CAP - 1)] = *cmd;
     st_rel(&S->cmd_tail, tail + 1);
     return SRT_OK;
+}
+
+int srt_servo_post(srt_servo *S, const srt_servo_cmd *cmd)
+{
+    /* SRT_CMD_EXCITE only through srt_servo_post_excite (it fills the request slot) */
+    if (!S || !cmd || cmd->kind < SRT_CMD_ENABLE || cmd->kind > SRT_CMD_HOLD) return SRT_E_ARG;
+    if (cmd->axis < -1 || cmd->axis >= S->n_axes) return SRT_E_ARG;
+    return post_cmd(S, cmd);
+}
+
+int srt_servo_post_excite(srt_servo *S, int32_t i, const srt_servo_excite *e, uint64_t gen)
+{
+    if (!S || !e || i < 0 || i >= S->n_axes) return SRT_E_ARG;
+    if (e->n) {
+        srt_pid check;
+        if (!e->table) return SRT_E_ARG;
+        if (!(isfinite(e->center) && e->window > 0.0 && e->v_max > 0.0 && e->tau_max > 0.0) ||
+            isnan(e->window) || isnan(e->v_max) || isnan(e->tau_max))
+            return SRT_E_ARG;
+        if (e->set_pid && srt_pid_init(&check, &e->pid) != SRT_OK) return SRT_E_ARG;
+        for (uint32_t k = 0; k < e->n; ++k)
+            if (!isfinite(e->table[k])) return SRT_E_ARG;
+    }
+    if (__atomic_load_n(&S->exc_req_busy[i], __ATOMIC_ACQUIRE)) return SRT_E_FULL;
+    S->exc_req[i] = *e;
+    __atomic_store_n(&S->exc_req_busy[i], 1, __ATOMIC_RELAXED);
+    const srt_servo_cmd c = {.gen = gen, .kind = SRT_CMD_EXCITE, .axis = i};
+    const int rc = post_cmd(S, &c);
+    if (rc != SRT_OK) __atomic_store_n(&S->exc_req_busy[i], 0, __ATOMIC_RELAXED);
+    return rc;
 }
 
 int srt_servo_read_status(const srt_servo *S, srt_servo_status *out)

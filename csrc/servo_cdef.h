@@ -48,6 +48,7 @@
 #define SRT_CMD_FAULT        6   /* latch a fault found outside the cycle; arg_i: SRT_FAULT_* */
 #define SRT_CMD_FEEDFORWARD  7   /* arg_i: 0 off, 1 on */
 #define SRT_CMD_HOLD         8   /* drop what is queued and hold the reference's position */
+#define SRT_CMD_EXCITE       9   /* arm the axis' excitation request (srt_servo_post_excite) */
 
 /* Fault reasons: 1..6 are the srt_canio guards (SRT_CAN_GUARD_*), then: */
 #define SRT_FAULT_NONE       0
@@ -62,6 +63,40 @@
 #define SRT_SV_WARN_FIFO     1   /* SCHED_FIFO refused: runs as SCHED_OTHER */
 #define SRT_SV_WARN_AFFINITY 2
 #define SRT_SV_WARN_MLOCK    4
+
+/* Excitation (servo-rt tune, docs/tune.md): per axis, a table of torques added to the
+ * loop's command tick by tick from a given deadline index, under a position window, a
+ * velocity and a torque budget checked in the cycle itself. The first tick that breaks one
+ * is the last: its command goes out as zero torque (the loop's and the excitation's), the
+ * queue is reset to hold the measured position (the producer is idle by protocol: it pushed
+ * the reference before it armed the excitation) and the state says which limit, at which
+ * tick, the value seen. The limits are checked on every tick of the table (zeros: limits
+ * only). A request is armed by srt_servo_post_excite; states srt_servo_axis.exc_state. */
+#define SRT_EXC_IDLE      0
+#define SRT_EXC_ARMED     1   /* waiting for its start tick */
+#define SRT_EXC_ACTIVE    2
+#define SRT_EXC_DONE      3   /* every tick of the table ran */
+#define SRT_EXC_STOPPED   4   /* a limit stopped it (exc_limit, exc_index, exc_value) */
+#define SRT_EXC_ABORTED   5   /* the axis stopped ticking (fault, stop, disable, guard) */
+#define SRT_EXC_LATE      6   /* armed after its start tick: nothing ran */
+
+#define SRT_EXC_LIMIT_NONE      0
+#define SRT_EXC_LIMIT_WINDOW    1   /* |measured - center| > window (rad) */
+#define SRT_EXC_LIMIT_VELOCITY  2   /* |velocity actual 0x606C| > v_max (rad/s) */
+#define SRT_EXC_LIMIT_TORQUE    3   /* |loop + excitation| > tau_max (N*m) */
+
+typedef struct srt_servo_excite {
+    const double *table;    /* N*m, axis side, n entries; the caller's, unchanged while the
+                             * excitation is ARMED or ACTIVE */
+    uint64_t start_index;   /* deadline index of table[0] */
+    uint32_t n;             /* ticks */
+    int32_t set_pid;        /* 1: the PID gains become `pid` at start_index (state kept) */
+    double center;          /* rad, axis side */
+    double window;          /* rad (> 0) */
+    double v_max;           /* rad/s (> 0; the drive's velocity actual, TPDO2) */
+    double tau_max;         /* N*m (> 0) */
+    srt_pid_params pid;
+} srt_servo_excite;
 
 typedef struct srt_servo_cmd {
     uint64_t gen;           /* caller's generation number; status.cmd_gen is the last applied */
@@ -110,6 +145,14 @@ typedef struct srt_servo_axis {
     uint64_t ticks;
     srt_tick_out out;
     srt_can_result res;
+    double v_meas;          /* rad/s, axis side: the drive's velocity actual (0x606C) */
+    double exc_tau;         /* N*m: excitation sent this tick */
+    srt_servo_excite exc;   /* the armed excitation (servo thread) */
+    int32_t exc_state;      /* SRT_EXC_* */
+    int32_t exc_limit;      /* SRT_EXC_LIMIT_* that stopped it */
+    uint64_t exc_first;     /* deadline index of its first tick */
+    uint64_t exc_index;     /* deadline index of its last tick (the stop's) */
+    double exc_value;       /* the value that broke the limit (signed; rad, rad/s, N*m) */
 } srt_servo_axis;
 
 typedef struct srt_servo_axis_status {
@@ -141,6 +184,12 @@ typedef struct srt_servo_axis_status {
     uint64_t ticks;         /* ticks the axis ran (engaged) */
     uint64_t tpdos;
     uint64_t incomplete;    /* cycles without TPDO1 */
+    double v_meas;          /* rad/s, drive's velocity actual */
+    int32_t exc_state;      /* SRT_EXC_* (see srt_servo_axis) */
+    int32_t exc_limit;
+    uint64_t exc_first;
+    uint64_t exc_index;
+    double exc_value;
 } srt_servo_axis_status;
 
 typedef struct srt_servo_status {
@@ -187,6 +236,10 @@ typedef struct srt_servo_sample {
     int32_t fresh;
     int32_t stale;
     int32_t guard;
+    double v_meas;          /* rad/s, the drive's velocity actual (axis side) */
+    double tau_exc;         /* N*m, excitation in tau */
+    int32_t torque_permille;    /* sent in RPDO1 */
+    int32_t exc_state;      /* SRT_EXC_* */
 } srt_servo_sample;
 
 /* A non-cyclic frame the servo thread received (the frame ring). */
@@ -223,6 +276,8 @@ typedef struct srt_servo {
     uint32_t frm_head;
     uint32_t frm_tail;
     srt_servo_status status;
+    srt_servo_excite exc_req[16];   /* producer: srt_servo_post_excite; consumer: EXCITE */
+    int32_t exc_req_busy[16];       /* atomic: 1 from the post until the thread took it */
     uint64_t cycles;
     uint64_t cmd_gen;
     uint64_t cmds;
@@ -269,6 +324,11 @@ int srt_servo_stop(srt_servo *S);
 
 /* Producer side of the command ring (one thread at a time): SRT_E_FULL when full. */
 int srt_servo_post(srt_servo *S, const srt_servo_cmd *cmd);
+/* Arm an excitation on axis i: checks *e (SRT_E_ARG: a table, finite positive limits, valid
+ * gains), copies it to the axis' request slot and posts SRT_CMD_EXCITE with generation gen.
+ * SRT_E_FULL while the previous request of the axis is not taken yet (or the ring is full).
+ * Taken by the thread: ARMED (a request while ARMED or ACTIVE replaces it). n = 0 disarms. */
+int srt_servo_post_excite(srt_servo *S, int32_t i, const srt_servo_excite *e, uint64_t gen);
 /* Consistent copy of the status block (seqlock); the number of retries. */
 int srt_servo_read_status(const srt_servo *S, srt_servo_status *out);
 /* Consumer side of the telemetry and frame rings: up to cap entries, oldest first. */

@@ -19,9 +19,19 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     "fourth-order and the friction feed-forward. Offline: --sim with a "
                     "plant TOML file ([plant], optional [tune] budgets, docs/tune.md). "
                     "Everything motor side.")
-    p.add_argument("--sim", type=Path, required=True, metavar="PLANT.toml",
-                   help="run on the offline simulator with this plant file (hd_arm); the "
-                        "over-CAN variant (--config axis.toml) is not implemented yet")
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--sim", type=Path, metavar="PLANT.toml",
+                     help="run on the offline simulator with this plant file (hd_arm)")
+    src.add_argument("--config", type=Path, metavar="AXIS.toml",
+                     help="over CAN: start the daemon of this configuration in this process "
+                          "and tune one of its axes (the drives booted as `servo-rt run` "
+                          "does; no other daemon may run on the bus)")
+    p.add_argument("--axis", help="with --config: the axis to tune (default: the only one)")
+    p.add_argument("--tune", type=Path, metavar="TUNE.toml",
+                   help="with --config: a TOML file whose [tune] table sets the budgets and "
+                        "the excitation (docs/tune.md; default: the defaults)")
+    p.add_argument("--boot-timeout", type=float, default=6.0,
+                   help="with --config: s to wait for the drive's boot-up (default 6)")
     p.add_argument("--out", type=Path, default=Path("out/tune"),
                    help="folder for tune.json, tune.toml, tune.png (default out/tune)")
     p.add_argument("--write", type=Path, metavar="CONFIG",
@@ -40,10 +50,14 @@ def run(args: argparse.Namespace) -> int:
     from servo_rt.tune.excite import TuneStopped
     from servo_rt.tune.identify import IdentificationError
     from servo_rt.tune.procedure import run_offline
-    from servo_rt.tune.report import diff, print_summary, toml_block, updated_config, write_outputs
 
     if args.seed < 0:
         raise InputError(f"--seed: must be >= 0, got {args.seed}")
+    if args.config is not None:
+        return run_over_can(args)
+    for opt in ("axis", "tune"):
+        if getattr(args, opt) is not None:
+            raise InputError(f"--{opt}: only with --config (over CAN)")
     doc = load_toml(args.sim)
     params, substeps = plant_from_table(doc, str(args.sim))
     if not isinstance(params, HdArmParams):
@@ -60,18 +74,50 @@ def run(args: argparse.Namespace) -> int:
     if args.write is not None and not args.write.exists():
         raise InputError(f"--write {args.write}: no such file")
 
-    def say(msg: str) -> None:
-        print(msg, file=sys.stderr, flush=True)
-
     try:
         res = run_offline(params, cfg, seed=args.seed, substeps=substeps, tau_quantum=quantum,
                           progress=say)
-    except TuneStopped as exc:
+    except (TuneStopped, IdentificationError, DesignError) as exc:
         print(f"servo-rt tune: {exc}", file=sys.stderr)
         return 1
-    except (IdentificationError, DesignError) as exc:
+    return report(args, res)
+
+
+def say(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+def run_over_can(args: argparse.Namespace) -> int:
+    """``--config``: the procedure through the daemon's servo thread (servo_rt.tune.can)."""
+    from servo_rt.inputs import input_file, positive
+    from servo_rt.plant.config import load_toml
+    from servo_rt.tune.can import CanTuneError, run_can
+    from servo_rt.tune.config import TuneConfig
+    from servo_rt.tune.design import DesignError
+    from servo_rt.tune.excite import TuneStopped
+    from servo_rt.tune.identify import IdentificationError
+
+    positive("--boot-timeout", args.boot_timeout)
+    config = str(input_file("--config", str(args.config)))
+    table: object = {}
+    if args.tune is not None:
+        table = load_toml(input_file("--tune", str(args.tune))).get("tune", {})
+        if not isinstance(table, dict):
+            raise InputError(f"{args.tune} [tune]: must be a table")
+    cfg = TuneConfig.from_table(table, str(args.tune or "[tune]"))
+    if args.write is not None and not args.write.exists():
+        raise InputError(f"--write {args.write}: no such file")
+    try:
+        res = run_can(config, args.axis, cfg, boot_timeout=args.boot_timeout, progress=say)
+    except (TuneStopped, CanTuneError, IdentificationError, DesignError) as exc:
         print(f"servo-rt tune: {exc}", file=sys.stderr)
         return 1
+    return report(args, res)
+
+
+def report(args: argparse.Namespace, res: object) -> int:
+    from servo_rt.tune.report import diff, print_summary, toml_block, updated_config, write_outputs
+
     print(print_summary(res))
     paths = write_outputs(res, args.out, plots=not args.no_plot)
     print("\n# paste into the axis configuration (motor side):")

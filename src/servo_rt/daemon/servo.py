@@ -101,6 +101,12 @@ class AxisStatus:
     ticks: int
     tpdos: int
     incomplete: int
+    v_meas: float
+    exc_state: int
+    exc_limit: int
+    exc_first: int
+    exc_index: int
+    exc_value: float
 
 
 class ServoThread:
@@ -203,6 +209,20 @@ class ServoThread:
             cmd = ffi.new("srt_servo_cmd *", {"gen": self._gen, "kind": COMMANDS[kind],
                                               "axis": axis, "arg_i": arg_i, "arg": arg})
             check("srt_servo_post", lib.srt_servo_post(self._c, cmd))
+            return self._gen
+
+    def post_excite(self, axis: int, excite: Any) -> int:
+        """Arm an excitation (an ``srt_servo_excite *``, see servo_cdef.h) on one axis;
+        returns its generation. OverflowError while the axis' previous request is not taken
+        yet (SRT_E_FULL); the table it points to must stay alive while it runs."""
+        with self._post_lock:
+            self._gen += 1
+            rc = lib.srt_servo_post_excite(self._c, axis, excite, self._gen)
+            if rc == lib.SRT_E_FULL:
+                self._gen -= 1
+                raise OverflowError("servo thread: the previous excitation request is not "
+                                    "taken yet")
+            check("srt_servo_post_excite", rc)
             return self._gen
 
     def status(self) -> Any:
