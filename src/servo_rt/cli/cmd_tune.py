@@ -5,8 +5,12 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from servo_rt.errors import InputError
+
+if TYPE_CHECKING:
+    from servo_rt.tune.procedure import TuneResult
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -99,11 +103,12 @@ def run_over_can(args: argparse.Namespace) -> int:
 
     positive("--boot-timeout", args.boot_timeout)
     config = str(input_file("--config", str(args.config)))
-    table: object = {}
+    table: dict[str, Any] = {}
     if args.tune is not None:
-        table = load_toml(input_file("--tune", str(args.tune))).get("tune", {})
-        if not isinstance(table, dict):
+        got = load_toml(input_file("--tune", str(args.tune))).get("tune", {})
+        if not isinstance(got, dict):
             raise InputError(f"{args.tune} [tune]: must be a table")
+        table = got
     cfg = TuneConfig.from_table(table, str(args.tune or "[tune]"))
     if args.write is not None and not args.write.exists():
         raise InputError(f"--write {args.write}: no such file")
@@ -115,7 +120,7 @@ def run_over_can(args: argparse.Namespace) -> int:
     return report(args, res)
 
 
-def report(args: argparse.Namespace, res: object) -> int:
+def report(args: argparse.Namespace, res: TuneResult) -> int:
     from servo_rt.tune.report import diff, print_summary, toml_block, updated_config, write_outputs
 
     print(print_summary(res))

@@ -23,7 +23,8 @@ from __future__ import annotations
 import math
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import replace
 from typing import Any
 
@@ -44,7 +45,7 @@ from servo_rt.tune.excite import (
     rest_to_rest,
 )
 
-LEAD_S = 0.25            # s between a request and the phase's first tick
+LEAD_S = 0.5             # s between a phase's planning and its first tick
 LIMITS = {lib.SRT_EXC_LIMIT_WINDOW: POSITION_WINDOW, lib.SRT_EXC_LIMIT_VELOCITY: VELOCITY_BUDGET,
           lib.SRT_EXC_LIMIT_TORQUE: TORQUE_BUDGET}
 ENDED = (lib.SRT_EXC_DONE, lib.SRT_EXC_STOPPED, lib.SRT_EXC_ABORTED, lib.SRT_EXC_LATE)
@@ -132,7 +133,7 @@ class CanSource:
         now = int(self.servo.status().index)
         if k0 <= now + 2:
             raise CanTuneError(f"phase {phase.name!r}: its first tick {k0} is not ahead of "
-                               f"the servo thread (tick {now})")
+                               f"the servo thread (tick {now}): this process stalled")
         table = np.zeros(n) if phase.excitation is None else \
             np.ascontiguousarray(phase.excitation, dtype=np.float64)
         if table.size != n:
@@ -227,8 +228,8 @@ class CanSource:
             if time.monotonic() > end:
                 raise CanTuneError(f"telemetry up to tick {k_last} did not arrive")
             time.sleep(0.005)
-        with self.d.tap_lock:      # keep only what a later phase may still need
-            self.d.tap_rows = [rows[rows["index"] >= k_last]]
+        with self.d.tap_lock:      # keep what a later phase may still need, and what came
+            self.d.tap_rows = [rows[rows["index"] >= k_last], *self.d.tap_rows[len(parts):]]
         sel = rows[(rows["index"] >= k_first) & (rows["index"] <= k_last)]
         want = np.arange(k_first, k_last + 1)
         if len(sel) != len(want) or np.any(sel["index"] != want):
@@ -237,31 +238,44 @@ class CanSource:
                                f"({len(sel)} of {len(want)} rows; {lost} samples lost)")
         return sel
 
-    def _why(self) -> str:
-        snap = self.d.sm.snapshot
-        if snap.reason is not None:
-            return f"{snap.state.value}: {snap.reason.value}: {snap.detail}"
-        a = self.servo.status().ax[self.i]
+    def _why(self, wait_s: float = 0.3) -> str:
+        """Why the axis stopped: the daemon's FAULT and its reason (awaited a little: the
+        mainline thread reports it a few ms after the cycle latched it), else the C mode."""
         from servo_rt.daemon.servo import fault_name, mode_name
 
-        return f"axis mode {mode_name(int(a.mode))}, fault {fault_name(int(a.fault))}"
+        end = time.monotonic() + wait_s
+        while True:
+            snap = self.d.sm.snapshot
+            if snap.reason is not None:
+                return f"{snap.state.value}: {snap.reason.value}: {snap.detail}"
+            if time.monotonic() > end:
+                break
+            time.sleep(0.01)
+        a = self.servo.status().ax[self.i]
+        if int(a.mode) == lib.SRT_AX_FAULT:
+            return f"FAULT: {fault_name(int(a.fault))}"
+        return f"axis mode {mode_name(int(a.mode))}"
 
     # ---- set-up and restore
     def begin(self) -> None:
         """Feed-forward off (the tests measure the axis, not the model)."""
         self.servo.post("feedforward", self.i, 0)
 
-    def restore(self, ff_enabled: bool) -> None:
-        """The configured PID gains and feed-forward back, the axis holding."""
+    def restore_loop(self) -> None:
+        """The configured PID gains back (at the next tick the source can give)."""
         k0 = round(self.time / self._dt)
         self._post(np.zeros(1), k0, Limits(0.0, math.inf, math.inf, math.inf), self.configured)
-        self.servo.post("feedforward", self.i, 1 if ff_enabled else 0)
         end = time.monotonic() + 30.0
         while not (int(self.servo.status().cmd_gen) >= self._gen and
                    int(self.servo.status().ax[self.i].exc_state) in ENDED) and \
                 time.monotonic() < end:
             time.sleep(0.01)
         self._next_k = k0 + 1
+
+    def restore(self, ff_enabled: bool) -> None:
+        """The configured PID gains and feed-forward back, the axis holding."""
+        self.restore_loop()
+        self.servo.post("feedforward", self.i, 1 if ff_enabled else 0)
 
     def return_to(self, center: float, limits: Limits) -> Record:
         """After a limit stop: a slow septic back to ``center`` under the configured loop,
@@ -276,16 +290,16 @@ class CanSource:
         return self.run(phase, replace(limits, window=limits.window + dist))
 
 
-def run_can(config: str, axis: str | None, cfg: TuneConfig, *, boot_timeout: float = 6.0,
-            progress: Progress | None = None) -> Any:
-    """``servo-rt tune --config``: start the daemon of ``config`` in this process, tune
-    ``axis`` (None: the only one), restore its gains, shut the daemon down. Returns the
-    :class:`~servo_rt.tune.procedure.TuneResult`; TuneStopped / CanTuneError on a stop."""
+@contextmanager
+def session(config: str, axis: str | None, cfg: TuneConfig, *, boot_timeout: float = 6.0,
+            progress: Progress | None = None) -> Iterator[CanSource]:
+    """The daemon of ``config`` started in this process, ``axis`` (None: the only one)
+    enabled, holding, its feed-forward off: a :class:`CanSource` on it. On the way out the
+    configured gains and feed-forward come back and the daemon shuts down (a controlled stop:
+    the axis settles on its hold, then the drives are disabled)."""
     from servo_rt.bus import open_bus
     from servo_rt.daemon.config import load_config
-    from servo_rt.tune.excite import TuneStopped
-    from servo_rt.tune.procedure import identify_and_design
-    from servo_rt.tune.phases import run_phases
+    from servo_rt.daemon.state import State
 
     say = progress or (lambda _m: None)
     dcfg = load_config(config)
@@ -312,26 +326,46 @@ def run_can(config: str, axis: str | None, cfg: TuneConfig, *, boot_timeout: flo
             src = CanSource(daemon, axis, cfg, progress=say)
             _wait_engaged(daemon, src.i)
             src.begin()
-            center = src.position()
-            say(f"tune: holding at {center:.6g} rad (motor side), window +-{cfg.window_rad:g} "
-                f"rad, {cfg.velocity_rad_s:g} rad/s, {cfg.torque_nm:g} N*m")
             try:
-                meas = run_phases(src, cfg, say)
-            except TuneStopped:
-                src.restore(bool(ax_cfg.feedforward.enabled))
-                lim = Limits(center, cfg.window_rad, cfg.velocity_rad_s, cfg.torque_nm)
-                rec = src.return_to(center, lim)
-                say(f"tune: {'back at' if rec.hit is None else 'could not return to'} the "
-                    f"working position ({abs(src.measured() - center):.2g} rad off)")
-                raise
-            src.restore(bool(ax_cfg.feedforward.enabled))
-            say(f"tune: the axis holds at {src.measured():.6g} rad (began at {center:.6g})")
+                yield src
+            finally:
+                if daemon.servo is not None and daemon.servo.running and \
+                        daemon.sm.state is not State.FAULT:
+                    src.restore(bool(ax_cfg.feedforward.enabled))
         finally:
             daemon.shutdown()
     finally:
         for bus in buses.values():
             bus.shutdown()
-    return identify_and_design(meas, cfg, ax_cfg.gear_ratio, None, say)
+
+
+def run_can(config: str, axis: str | None, cfg: TuneConfig, *, boot_timeout: float = 6.0,
+            progress: Progress | None = None) -> Any:
+    """``servo-rt tune --config``: the procedure on ``axis`` through the daemon's servo
+    thread (:func:`session`). After a limit stop the axis returns to the working position
+    under the configured loop. Returns the :class:`~servo_rt.tune.procedure.TuneResult`;
+    raises TuneStopped / CanTuneError."""
+    from servo_rt.tune.excite import TuneStopped
+    from servo_rt.tune.phases import run_phases
+    from servo_rt.tune.procedure import identify_and_design
+
+    say = progress or (lambda _m: None)
+    with session(config, axis, cfg, boot_timeout=boot_timeout, progress=say) as src:
+        center = src.position()
+        say(f"tune: holding at {center:.6g} rad (motor side), window +-{cfg.window_rad:g} "
+            f"rad, {cfg.velocity_rad_s:g} rad/s, {cfg.torque_nm:g} N*m")
+        try:
+            meas = run_phases(src, cfg, say)
+        except TuneStopped:
+            src.restore_loop()
+            lim = Limits(center, cfg.window_rad, cfg.velocity_rad_s, cfg.torque_nm)
+            rec = src.return_to(center, lim)
+            say(f"tune: {'back at' if rec.hit is None else 'could not return to'} the "
+                f"working position ({abs(src.measured() - center):.2g} rad off)")
+            raise
+        say(f"tune: the axis holds at {src.measured():.6g} rad (began at {center:.6g})")
+        gear = src.joint.cfg.gear_ratio
+    return identify_and_design(meas, cfg, gear, None, say)
 
 
 def _wait_engaged(daemon: Any, i: int, timeout: float = 10.0) -> None:
