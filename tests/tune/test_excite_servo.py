@@ -8,6 +8,7 @@ from __future__ import annotations
 import math
 import struct
 from collections.abc import Iterator
+from typing import Any
 
 import numpy as np
 import pytest
@@ -27,7 +28,7 @@ def tpdo2(velocity_counts: int) -> bytes:
 
 
 def excite(table: np.ndarray, k0: int, center: float, window: float, v_max: float,
-           tau_max: float, pid: PidParams | None) -> object:
+           tau_max: float, pid: PidParams | None) -> Any:
     return ffi.new("srt_servo_excite *", {
         "table": ffi.cast("double *", ffi.from_buffer(table)), "start_index": k0,
         "n": table.size, "set_pid": 1 if pid is not None else 0, "center": center,

@@ -243,3 +243,28 @@ def test_cli_bad_input_is_one_line_and_exit_2(tmp_path: Path, capsys, body: str,
 def test_cli_missing_file_exit_2(tmp_path: Path, capsys) -> None:
     assert main(["tune", "--sim", str(tmp_path / "nope.toml")]) == 2
     assert "no such file" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("args, tune, match", [
+    (["--config", "{d}/nope.toml"], None, "no such file"),
+    (["--config", "{axis}", "--axis", "joint9"], None, "--axis joint9: not an axis of"),
+    (["--config", "{axis}"], "[tune]\nwindow = 3\n",
+     "tune.window: unknown key; did you mean 'window_rad'?"),
+    (["--config", "{axis}"], "[tune]\nbias_velocity_rad_s = 50.0\n", "velocity budget"),
+    (["--sim", "{axis}", "--axis", "joint1"], None, "--axis: only with --config"),
+])
+def test_cli_over_can_bad_input_is_one_line_and_exit_2_before_the_bus(
+        tmp_path: Path, capsys, args: list[str], tune: str | None, match: str) -> None:
+    """Checked before any bus is opened (no namespace needed: nothing reaches a bus)."""
+    from servo_rt.daemon.config import example_config_path
+
+    axis = tmp_path / "axis.toml"
+    shutil.copyfile(example_config_path(), axis)
+    argv = ["tune", *(a.format(d=tmp_path, axis=axis) for a in args), "--out",
+            str(tmp_path / "o")]
+    if tune is not None:
+        (tmp_path / "t.toml").write_text(tune)
+        argv += ["--tune", str(tmp_path / "t.toml")]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and match in err[0], err

@@ -27,16 +27,16 @@ from servo_rt.tune.procedure import truth_of
 
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT / "hil"))
-from netns import NetNamespace, netns_available  # noqa: E402
+from netns import NetNamespace, netns_available
 
-from tests.e2e.daemon_helpers import (  # noqa: E402
+from tests.e2e.daemon_helpers import (
     CHANNEL,
     PLANT_CFG,
     SERVO_RT,
     axis_config,
     toml_value,
 )
-from tests.tune.test_tune import random_arm  # noqa: E402
+from tests.tune.test_tune import random_arm
 
 _ok, _why = netns_available()
 pytestmark = [pytest.mark.netns, pytest.mark.skipif(not _ok, reason=_why)]
@@ -46,11 +46,11 @@ SEEDS = (31, 32)
 # late ticks run (the simulated drive steps once per SYNC); a stall of this shared VM is a late
 # tick, not a fault. The following-error guard is above the soft holding loop's lag (2.5 rad
 # measured offline under the multisine) so that it does not end the run.
-AXIS = {"loop": {"tpdo_wait": 16.0, "overrun": "catch-up", "overrun_fault_after": 0},
+AXIS: dict[str, dict[str, Any]] = {"loop": {"tpdo_wait": 16.0, "overrun": "catch-up", "overrun_fault_after": 0},
         "axes": {"heartbeat_timeout_s": 1.0, "sync_timeout_s": 1.0},
         "axes.limits": {"following_error_rad": 10.0}}
 # a shorter procedure than the defaults (3 periods per pass, 6 friction speeds): ~45 s
-TUNE = {"periods_per_pass": 3, "friction_speeds_rad_s": [0.5, 1.2, 2.5, 4.0, 7.0, 12.0],
+TUNE: dict[str, Any] = {"periods_per_pass": 3, "friction_speeds_rad_s": [0.5, 1.2, 2.5, 4.0, 7.0, 12.0],
         "friction_hold_s": 1.0}
 # what a VM stall ends a run with: this process or the servo thread late, or a timing FAULT
 STALLS = ("this process stalled", "reached the servo thread after", "did not arrive",
@@ -87,19 +87,20 @@ def in_namespace(tmp: Path, plant: str, argv: list[str], timeout: float = 900.0)
             ns.stop(drive)
 
 
-def run_retrying(make: Any, attempts: int = 3) -> subprocess.CompletedProcess[str]:
-    """``make(attempt)`` until it does not end on a VM stall (STALLS); skip when all did."""
+def run_retrying(make: Any, attempts: int = 3) -> tuple[subprocess.CompletedProcess[str], int]:
+    """``make(attempt)`` until it does not end on a VM stall (STALLS); skip when all did.
+    The result and its attempt."""
     notes = []
     for attempt in range(1, attempts + 1):
         r = make(attempt)
         if r.returncode == 0 or not any(s in r.stderr for s in STALLS):
-            return r
+            return r, attempt
         notes.append(r.stderr.strip().splitlines()[-1])
     pytest.skip(f"VM stalls in {attempts} attempts: {notes}")
 
 
 @pytest.fixture(scope="module")
-def tuned(tmp_path_factory: pytest.TempPathFactory) -> dict[int, tuple[HdArmParams, dict]]:
+def tuned(tmp_path_factory: pytest.TempPathFactory) -> dict[int, tuple[HdArmParams, Any, str]]:
     out = {}
     for seed in SEEDS:
         p = random_arm(seed)
@@ -113,10 +114,10 @@ def tuned(tmp_path_factory: pytest.TempPathFactory) -> dict[int, tuple[HdArmPara
                 str(tmp / "tune.toml"), "--out", str(tmp / f"try{attempt}" / "out"),
                 "--no-plot", "--boot-timeout", "30"])
 
-        r = run_retrying(make)
+        r, attempt = run_retrying(make)
         assert r.returncode == 0, f"{r.stdout}\n{r.stderr}"
         assert "tune: back at the working position" in r.stderr, r.stderr
-        out_dir = sorted(tmp.glob("try*/out"))[-1]
+        out_dir = tmp / f"try{attempt}" / "out"
         out[seed] = (p, json.loads((out_dir / "tune.json").read_text()), r.stderr)
     return out
 
@@ -179,9 +180,9 @@ def test_a_limit_stops_within_one_tick_over_can(tmp_path: Path) -> None:
             sys.executable, str(probe), "--config", str(tmp_path / "axis.toml"), "--out",
             str(d / "probe.json")], timeout=600.0)
 
-    r = run_retrying(make)
+    r, attempt = run_retrying(make)
     assert r.returncode == 0, f"{r.stdout}\n{r.stderr}"
-    res = json.loads(sorted(tmp_path.glob("try*/probe.json"))[-1].read_text())
+    res = json.loads((tmp_path / f"try{attempt}" / "probe.json").read_text())
     print()
     from servo_rt.core.ffi import lib
 
@@ -191,7 +192,7 @@ def test_a_limit_stops_within_one_tick_over_can(tmp_path: Path) -> None:
         print(f"over CAN: {hit['message']}")
         assert limit in hit["message"]
         i = hit["tick"]
-        q, v, r = (np.array(rec[k]) for k in ("q", "v", "r"))
+        q, v, r_exc = (np.array(rec[k]) for k in ("q", "v", "r"))
         assert q.size == i + 1                      # the record ends on the stop tick
         measured = {"position window": np.abs(q - lim["center"]) - lim["window"],
                     "velocity budget": np.abs(v) - lim["velocity"]}
@@ -200,7 +201,7 @@ def test_a_limit_stops_within_one_tick_over_can(tmp_path: Path) -> None:
             assert over[i] > 0 and np.all(over[:i] <= 0)
         else:                                       # loop + excitation: only C knows it
             assert abs(hit["value"]) > lim["torque"]
-        assert r[i] == 0.0                          # its excitation was not sent
+        assert r_exc[i] == 0.0                      # its excitation was not sent
         # the stop tick (after[0]) sends zero torque and no excitation; from the next tick
         # the reference holds the position measured on the stop tick
         assert after["index"][0] == round(rec["t"][-1] / 0.0005)
@@ -223,7 +224,7 @@ def test_cli_stopped_by_the_torque_budget_over_can(tmp_path: Path) -> None:
             str(tmp_path / "tune.toml"), "--out", str(d / "out"), "--no-plot",
             "--boot-timeout", "30"], timeout=600.0)
 
-    r = run_retrying(make)
+    r, _ = run_retrying(make)
     print(f"\n{r.stderr.strip().splitlines()[-1]}")
     assert r.returncode == 1, r.stderr
     last = r.stderr.strip().splitlines()[-1]

@@ -179,7 +179,8 @@ class CanSource:
             "n": table.size, "set_pid": 1 if loop is not None else 0,
             "center": limits.center, "window": limits.window, "v_max": limits.velocity,
             "tau_max": limits.torque, "pid": pid})
-        self._keep = [table, e]       # alive while the servo thread reads them
+        # alive while the servo thread may read them: this request and the one it replaces
+        self._keep = [*self._keep[-2:], table, e]
         end = time.monotonic() + deadline_s
         while True:
             try:
@@ -272,6 +273,20 @@ class CanSource:
             time.sleep(0.01)
         self._next_k = k0 + 1
 
+    def stop_motion(self, timeout: float = 10.0) -> None:
+        """The servo thread's smooth stop (ends an active excitation), until at rest."""
+        a = self.servo.status().ax[self.i]
+        if int(a.mode) != lib.SRT_AX_RUN or (int(a.depth) == 0 and
+                                               int(a.tick_status) == lib.SRT_HOLD):
+            return
+        gen = self.servo.post("stop", self.i)
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            st = self.servo.status()
+            if int(st.cmd_gen) >= gen and int(st.ax[self.i].mode) == lib.SRT_AX_RUN:
+                return
+            time.sleep(0.01)
+
     def restore(self, ff_enabled: bool) -> None:
         """The configured PID gains and feed-forward back, the axis holding."""
         self.restore_loop()
@@ -328,9 +343,12 @@ def session(config: str, axis: str | None, cfg: TuneConfig, *, boot_timeout: flo
             src.begin()
             try:
                 yield src
+            except BaseException:
+                if daemon.servo.running and daemon.sm.state is not State.FAULT:
+                    src.stop_motion()          # interrupted mid-phase: a smooth stop first
+                raise
             finally:
-                if daemon.servo is not None and daemon.servo.running and \
-                        daemon.sm.state is not State.FAULT:
+                if daemon.servo.running and daemon.sm.state is not State.FAULT:
                     src.restore(bool(ax_cfg.feedforward.enabled))
         finally:
             daemon.shutdown()
