@@ -100,7 +100,7 @@ def run_retrying(make: Any, attempts: int = 3) -> tuple[subprocess.CompletedProc
 
 
 @pytest.fixture(scope="module")
-def tuned(tmp_path_factory: pytest.TempPathFactory) -> dict[int, tuple[HdArmParams, Any, str]]:
+def tuned(tmp_path_factory: pytest.TempPathFactory) -> dict[int, tuple[HdArmParams, Any, str, Path | None]]:
     out = {}
     for seed in SEEDS:
         p = random_arm(seed)
@@ -108,23 +108,47 @@ def tuned(tmp_path_factory: pytest.TempPathFactory) -> dict[int, tuple[HdArmPara
         (tmp / "axis.toml").write_text(axis_config(AXIS))
         (tmp / "tune.toml").write_text(tune_toml(TUNE))
 
-        def make(attempt: int, tmp: Path = tmp, p: HdArmParams = p) -> Any:
+        # the first arm: the PNG and --write too (a copy of the configuration it ran with)
+        extra = ["--write", str(tmp / "written.toml")] if seed == SEEDS[0] else ["--no-plot"]
+
+        def make(attempt: int, tmp: Path = tmp, p: HdArmParams = p,
+                 extra: list[str] = extra) -> Any:
+            (tmp / "written.toml").write_text((tmp / "axis.toml").read_text())
             return in_namespace(tmp / f"try{attempt}", plant_toml(p), [
                 SERVO_RT, "tune", "--config", str(tmp / "axis.toml"), "--tune",
                 str(tmp / "tune.toml"), "--out", str(tmp / f"try{attempt}" / "out"),
-                "--no-plot", "--boot-timeout", "30"])
+                "--boot-timeout", "30", *extra])
 
         r, attempt = run_retrying(make)
         assert r.returncode == 0, f"{r.stdout}\n{r.stderr}"
         assert "tune: back at the working position" in r.stderr, r.stderr
         out_dir = tmp / f"try{attempt}" / "out"
-        out[seed] = (p, json.loads((out_dir / "tune.json").read_text()), r.stderr)
+        wrote = None
+        if seed == SEEDS[0]:
+            assert (out_dir / "tune.png").stat().st_size > 10_000
+            wrote = tmp / "written.toml"
+        out[seed] = (p, json.loads((out_dir / "tune.json").read_text()), r.stderr, wrote)
     return out
+
+
+def test_write_updates_the_daemon_configuration_over_can(tuned) -> None:
+    """--write: the configuration the daemon runs with now holds the tuned PID and the
+    identified feed-forward, and still loads."""
+    from servo_rt.daemon.config import load_config
+
+    _, doc, _, wrote = tuned[SEEDS[0]]
+    assert wrote is not None
+    ax = load_config(wrote).axes[0]
+    pid, ff = doc["design"]["pid"], doc["design"]["feedforward"]
+    assert ax.pid is not None
+    assert (ax.pid.kp, ax.pid.ki, ax.pid.kd) == (pid["kp"], pid["ki"], pid["kd"])
+    assert (ax.feedforward.J1, ax.feedforward.J2, ax.feedforward.k) == (ff["J1"], ff["J2"],
+                                                                         ff["k"])
 
 
 def test_identifies_random_arms_over_can(tuned) -> None:
     print()
-    for seed, (p, doc, log) in tuned.items():
+    for seed, (p, doc, log, _) in tuned.items():
         truth = truth_of(p)
         ident = doc["identified"]
         tm = truth["two_mass_motor_side"]
@@ -149,7 +173,7 @@ def test_tuned_pid_margins_and_the_true_plant_stable_over_can(tuned) -> None:
     from servo_rt.core import PidParams
 
     print()
-    for seed, (p, doc, _) in tuned.items():
+    for seed, (p, doc, _, _) in tuned.items():
         des = doc["design"]
         pid = PidParams(**des["pid"])
         m = des["margins"]
