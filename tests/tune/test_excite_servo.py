@@ -66,15 +66,20 @@ def engaged() -> Iterator[Engaged]:
     e.rig.close()
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=120, deadline=None)
 @given(steps=st.lists(st.integers(-3000, 3000), min_size=40, max_size=40),
        vels=st.lists(st.integers(-600_000, 600_000), min_size=40, max_size=40),
        table=st.lists(st.floats(-0.3, 0.3), min_size=30, max_size=30),
        window=st.floats(0.2, 3.0), v_max=st.floats(5.0, 60.0), tau_max=st.floats(0.05, 1.0),
-       set_pid=st.booleans())
+       only=st.sampled_from(["all", "window", "velocity", "torque"]), set_pid=st.booleans())
 def test_excitation_adds_the_table_and_stops_on_the_first_tick_beyond_a_limit(
         steps: list[int], vels: list[int], table: list[float], window: float, v_max: float,
-        tau_max: float, set_pid: bool) -> None:
+        tau_max: float, only: str, set_pid: bool) -> None:
+    # `only`: the other two budgets out of reach, so that each limit is met on its own too
+    far = 1e9
+    window = window if only in ("all", "window") else far
+    v_max = v_max if only in ("all", "velocity") else far
+    tau_max = tau_max if only in ("all", "torque") else far
     e = Engaged()
     try:
         r, ref = e.rig, e.ref
