@@ -33,7 +33,6 @@ import pytest
 
 from servo_rt.bus.netns import netns_available
 
-
 VARIANTS = {"axis": [], "robot": ["--robot", "--gil-hog", "on"]}
 
 
