@@ -423,7 +423,9 @@ static void excite_end(srt_servo_axis *A, uint64_t index)
         A->exc_state = SRT_EXC_DONE;
         return;
     }
-    if (A->mode != SRT_AX_RUN || !r->ticked || r->tick_rc < 0 || r->guard) {
+    /* a torque table: only a CST axis sends torque (the drive closes the loops otherwise) */
+    if (A->mode != SRT_AX_RUN || !r->ticked || r->tick_rc < 0 || r->guard ||
+        A->io->mode != SRT_MODE_CST) {
         A->exc_state = SRT_EXC_ABORTED;
         return;
     }
