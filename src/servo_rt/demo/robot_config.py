@@ -51,6 +51,7 @@ class Timeouts:
     sync_s: float = 0.2               # s without SYNC before the drive faults (0x2010)
     feedback_ticks: int = 20          # ticks without a TPDO before FAULT
     following_error_rad: float = 5.0  # rad, motor side
+    overrun_fault_after: int = 200    # late cycles in a row before FAULT (0: never)
 
 
 @dataclass(frozen=True)
@@ -180,7 +181,7 @@ def config_text(pf: PlantFile, period: float = PERIOD, plant_name: str = "robot6
         "[loop]",
         f"period_s = {_num(period)}",
         'overrun = "catch-up"            # the simulated drives step once per SYNC',
-        "overrun_fault_after = 200",
+        f"overrun_fault_after = {to.overrun_fault_after}",
         "rt_priority = 80",
         "cpu = -1",
         "mlockall = true",
