@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from servo_rt.core import Axis, FeedForward, FrictionFF, PidParams
+from servo_rt.drive.loops import DriveLoopGains, DriveScaling, run_drive_loops
 from servo_rt.paper.common import max_ff_step, peak, pyplot, rms, write_json
 from servo_rt.planner import SegmentTable, from_paper_u, hermite, trapezoid_from_times
 from servo_rt.plant import HdArmParams, Plant
@@ -44,6 +45,10 @@ UNITS = {
     "added_move_time": "s, move_time - 0.82 s",
     "ff_step_max": "N*m, largest feed-forward torque jump at a knot (start and end included)",
     "residual_ratio": "trapezoid_pid residual_accel_rms / this method's",
+    "drive_vff": "CSP rows: 1 if the reference velocity goes to the drive through 0x60B1",
+    "drive_kp": "N*m/rad, motor side: the drive's position stiffness 0x2012:1",
+    "drive_kd": "N*m*s/rad, motor side: the drive's velocity loop gain 0x2012:2",
+    "drive_tn": "s: the drive's velocity loop integral time 0x2012:3",
 }
 
 
@@ -155,15 +160,24 @@ def run_method(m: Method, params: HdArmParams, pid: PidParams, *, delay: int = 0
     plant = Plant(params, substeps)
     axis = Axis(pid, m.ff, ff_enabled=m.ff is not None, ref_mode=m.ref_mode, friction=friction)
     res = simulate(plant, axis, m.table, duration, delay=delay)
-    window = res.t >= move - 1e-12
-    err = res.tracking_error
+    return res, method_metrics(m, res.t, res.ref[:, 0], res.load_q, res.motor_q, res.tip_acc,
+                               res.tau)
+
+
+def method_metrics(m: Method, t: np.ndarray, ref_q: np.ndarray, load_q: np.ndarray,
+                   motor_q: np.ndarray, tip_acc: np.ndarray, tau: np.ndarray
+                   ) -> dict[str, Any]:
+    """The metrics of one run (UNITS): reference and load in motor-side rad."""
+    move = m.table.t_end - m.table.t_start
+    window = t >= move - 1e-12
+    err = ref_q - load_q
     metrics: dict[str, Any] = {
         "tracking_rms": rms(err),
         "tracking_max": peak(err),
-        "motor_error_rms": rms(res.ref[:, 0] - res.motor_q),
-        "residual_accel_rms": rms(res.tip_acc[window]),
-        "residual_accel_peak": peak(res.tip_acc[window]),
-        "max_abs_torque": peak(res.tau),
+        "motor_error_rms": rms(ref_q - motor_q),
+        "residual_accel_rms": rms(tip_acc[window]),
+        "residual_accel_peak": peak(tip_acc[window]),
+        "max_abs_torque": peak(tau),
         "move_time": move,
         "added_move_time": move - MOVE_TIME,
     }
@@ -171,7 +185,74 @@ def run_method(m: Method, params: HdArmParams, pid: PidParams, *, delay: int = 0
         metrics["ff_step_max"] = max_ff_step(m.table, m.ff)
     metrics.update(m.extra)
     metrics["note"] = m.note
-    return res, metrics
+    return metrics
+
+
+# ---------------------------------------------------------------------------- loops in the drive
+#: the CiA 402 objects of the simulated drive of the demo (servo_rt/data/plant-sim.toml):
+#: 65536 counts per motor revolution, rated torque 0.318 N*m, 0x6072 = 3003 per mille
+CSP_SCALING = DriveScaling(65536, 0.318, 3003)
+#: the CSP rows, against the CST row of the same trajectory and feed-forward
+CSP_VERSUS = {"csp_trapezoid": "trapezoid_pid", "csp_trapezoid_vff": "trapezoid_pid",
+              "csp_septic": "septic_pid", "csp_septic_vff": "septic_pid",
+              "csp_septic_ff": "septic_ff_pid_motor_ref"}
+
+
+def drive_gains(params: HdArmParams, bandwidth_hz: float = 20.0) -> DriveLoopGains:
+    """The drive's loops tuned by fig9's PID rule (pid_gains) on J = J_m + J_l/N^2: the same
+    stiffness kp, damping kd and integral kp / Tn = ki."""
+    return DriveLoopGains.pole_placement(params.J_m + params.J_l / params.N**2, bandwidth_hz)
+
+
+def csp_methods(params: HdArmParams) -> list[Method]:
+    """Mode CSP: the drive closes position and velocity (DriveLoopGains) on its motor encoder;
+    servo-rt sends the position target (0x607A) and, where said, the reference velocity
+    through 0x60B1 and the fourth-order feed-forward through 0x60B2. With the feed-forward the
+    target is the motor angle consistent with the load reference (theta2 + r2 theta2'' +
+    r1 theta2', the motor-side reference), as the drive's loop is on the motor."""
+    mff = model_ff(params)
+    sep = septic_table()
+    return [
+        Method("csp_trapezoid", trapezoid_table(), None, extra={"drive_vff": 0.0},
+               note="CSP: trapezoid, the drive's P/PI loops, no offsets"),
+        Method("csp_trapezoid_vff", trapezoid_table(), None, extra={"drive_vff": 1.0},
+               note="CSP: trapezoid + reference velocity through 0x60B1"),
+        Method("csp_septic", sep, None, extra={"drive_vff": 0.0},
+               note="CSP: septic, the drive's loops, no offsets"),
+        Method("csp_septic_vff", sep, None, extra={"drive_vff": 1.0},
+               note="CSP: septic + reference velocity through 0x60B1"),
+        Method("csp_septic_ff", sep, mff, ref_mode="motor", extra={"drive_vff": 1.0},
+               note="CSP: septic + 4th-order FF through 0x60B2 + velocity through 0x60B1, "
+                    "motor-side reference in 0x607A"),
+    ]
+
+
+def run_csp_method(m: Method, params: HdArmParams, gains: DriveLoopGains, *,
+                   substeps: int = 4, dt: float = 0.0005
+                   ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    """One CSP row: the master's targets per period, the drive's loops (servo_rt.drive.loops,
+    the C function of the drive cycle), the HD arm. No actuation delay: the loops close in
+    the drive, and the master sends each target for the SYNC at which the drive applies it
+    (fig9 --delay is the CST rows' CAN round trip)."""
+    move = m.table.t_end - m.table.t_start
+    n = round((move + RESIDUAL_SPAN) / dt)
+    t = np.arange(n) * dt
+    ref = m.table.evaluate(t, order=4)
+    q, v = ref[:, 0].copy(), ref[:, 1].copy()
+    tau_ff = np.zeros(n)
+    if m.ff is not None:
+        tau_ff = m.ff.torque(ref)
+    if m.ref_mode == "motor" and m.ff is not None:
+        r2, r1 = m.ff.motor_shift
+        q += r2 * ref[:, 2] + r1 * ref[:, 1]
+        v += r2 * ref[:, 3] + r1 * ref[:, 2]
+    v *= float(m.extra.get("drive_vff", 0.0))
+    plant = Plant(params, substeps)
+    run = run_drive_loops(plant, 8, gains, CSP_SCALING, dt, q, v, tau_ff)
+    load_q = run.link_q * plant.link_scale
+    metrics = method_metrics(m, t, ref[:, 0], load_q, run.motor_q, run.tip_acc, run.tau)
+    metrics["drive_kp"], metrics["drive_kd"], metrics["drive_tn"] = gains.kp, gains.kd, gains.tn
+    return {"t": t, "tip_acc": run.tip_acc, "tracking_error": ref[:, 0] - load_q}, metrics
 
 
 def run(out: Path | None = None, *, params: HdArmParams | None = None,
@@ -184,6 +265,10 @@ def run(out: Path | None = None, *, params: HdArmParams | None = None,
         res, metrics = run_method(m, params, pid, delay=delay)
         results[m.name] = metrics
         traces[m.name] = res
+    gains = drive_gains(params, bandwidth_hz)
+    for m in csp_methods(params):
+        _, metrics = run_csp_method(m, params, gains)
+        results[m.name] = metrics
     base = results["trapezoid_pid"]["residual_accel_rms"]
     for met in results.values():
         met["residual_ratio"] = base / met["residual_accel_rms"] if met[
@@ -200,6 +285,12 @@ def run(out: Path | None = None, *, params: HdArmParams | None = None,
                         "ki = kp w / 10; identical for every method"},
         "ff_model_motor_side": {"J1": tm.J1, "J2": tm.J2, "b1": tm.b1, "b2": tm.b2, "k": tm.k},
         "delay_periods": delay,
+        "drive_loops": {"kp": gains.kp, "kd": gains.kd, "tn": gains.tn,
+                        "rule": "CSP rows: the drive's cascade (csrc/dloop.c) with fig9's PID "
+                                "rule: kp = J w^2 (N*m/rad), kd = 2 zeta J w (N*m*s/rad), "
+                                "Tn = 10 / w (s); targets in counts of 65536/rev, offsets in "
+                                "counts/s and per mille of 0.318 N*m",
+                        "versus": CSP_VERSUS},
         "closed_loop_mode_hz": wn / (2 * math.pi),
         "closed_loop_mode_zeta": zeta,
         "locked_motor_mode_hz": params.locked_mode / (2 * math.pi),
