@@ -130,3 +130,15 @@ def test_plant_cli_rejects_an_eds_it_cannot_run(tmp_path: Any) -> None:
                        text=True, timeout=60)
     assert r.returncode == 2 and "Traceback" not in r.stderr
     assert "0x6041:0" in r.stderr and str(bad) in r.stderr
+
+
+@pytest.mark.parametrize("text", ["hello\nworld\n", "[1000]\nDataType=0x0007\n"
+                                  "ObjectType=0x7\nAccessType=ro\nDefaultValue=zz\n"])
+def test_plant_cli_names_an_unreadable_eds_in_one_line(tmp_path: Any, text: str) -> None:
+    bad = tmp_path / "x.eds"
+    bad.write_text(text)
+    r = subprocess.run([sys.executable, "-m", "servo_rt.cli.main", "plant", "--eds", str(bad),
+                        "--interface", "virtual"], check=False, capture_output=True,
+                       text=True, timeout=60)
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    assert r.stderr.strip().splitlines()[-1].startswith(f"servo-rt plant: error: {bad}")

@@ -1,6 +1,7 @@
 """The simulated drive's object dictionary (and thereby its shipped EDS)."""
 from __future__ import annotations
 
+import configparser
 from typing import Any
 
 from servo_rt.canopen.eds import DeviceInfo
@@ -203,49 +204,56 @@ def od_from_eds(path: str, node_id: int) -> ObjectDictionary:
     type the drive does not model (64-bit, DOMAIN, ...) are left out: an SDO request for one
     is answered with abort 0x06020000 like any other missing object."""
     import canopen
-    from canopen.objectdictionary import ODArray, ODRecord
 
     from servo_rt.errors import InputError
 
     try:
         src = canopen.objectdictionary.import_od(path, node_id)
-    except (OSError, ValueError, KeyError) as exc:
-        raise InputError(f"{path}: not a readable EDS/DCF: {exc}") from None
-    known = {int(t) for t in T}
+    except (OSError, ValueError, KeyError, TypeError, configparser.Error) as exc:
+        why = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise InputError(f"{path}: not a readable EDS/DCF: {why}") from None
     od = ObjectDictionary()
-
-    def conv(v: Any) -> Variable | None:
-        if v.data_type not in known:
-            return None
-        dtype = T(v.data_type)
-        default: object = v.default if v.default is not None else (
-            "" if dtype == T.VISIBLE_STRING else 0)
-        if dtype == T.REAL32:
-            default = float(default)  # type: ignore[arg-type]
-        elif dtype != T.VISIBLE_STRING:
-            default = int(default)  # type: ignore[call-overload]
-        return _v(v.index, v.subindex, v.name, dtype, _ACCESS.get(v.access_type, "rw"), default,
-                  low=v.min, high=v.max, pdo_mappable=bool(v.pdo_mappable))
-
     for index in sorted(src.indices):
-        obj = src[index]
-        if isinstance(obj, (ODRecord, ODArray)):
-            subs = [x for x in (conv(s) for k, s in sorted(obj.subindices.items()) if k)
-                    if x is not None]
-            if not subs:
-                continue
-            top = obj.subindices.get(0)
-            rec = od.add_record(index, obj.name, subs,
-                                "ARRAY" if isinstance(obj, ODArray) else "RECORD",
-                                _ACCESS.get(top.access_type, "ro") if top is not None else "ro")
-            if top is not None and top.default is not None:
-                rec.subs[0].default = rec.subs[0].value = int(top.default)
-                rec.subs[0].high = max(s.sub for s in subs)
-        else:
-            var = conv(obj)
-            if var is not None:
-                od.add_var(var)
+        try:
+            _add_eds_object(od, src[index])
+        except (ValueError, TypeError) as exc:
+            raise InputError(f"{path}: object 0x{index:04X}: {exc}") from None
     return od
+
+
+def _eds_variable(v: Any) -> Variable | None:
+    """One python-canopen ODVariable as ours (None: a type the drive does not model)."""
+    if v.data_type not in {int(t) for t in T}:
+        return None
+    dtype = T(v.data_type)
+    default: object = v.default if v.default is not None else (
+        "" if dtype == T.VISIBLE_STRING else 0)
+    if dtype == T.REAL32:
+        default = float(default)  # type: ignore[arg-type]
+    elif dtype != T.VISIBLE_STRING:
+        default = int(default)  # type: ignore[call-overload]
+    return _v(v.index, v.subindex, v.name, dtype, _ACCESS.get(v.access_type, "rw"), default,
+              low=v.min, high=v.max, pdo_mappable=bool(v.pdo_mappable))
+
+
+def _add_eds_object(od: ObjectDictionary, obj: Any) -> None:
+    from canopen.objectdictionary import ODArray, ODRecord
+
+    if not isinstance(obj, (ODRecord, ODArray)):
+        var = _eds_variable(obj)
+        if var is not None:
+            od.add_var(var)
+        return
+    subs = [x for x in (_eds_variable(s) for k, s in sorted(obj.subindices.items()) if k)
+            if x is not None]
+    if not subs:
+        return
+    top = obj.subindices.get(0)
+    rec = od.add_record(obj.index, obj.name, subs, "ARRAY" if isinstance(obj, ODArray)
+                        else "RECORD", _ACCESS.get(top.access_type, "ro") if top else "ro")
+    if top is not None and top.default is not None:
+        rec.subs[0].default = rec.subs[0].value = int(top.default)
+        rec.subs[0].high = max(s.sub for s in subs)
 
 
 def check_eds(path: str, node_id: int) -> ObjectDictionary:
