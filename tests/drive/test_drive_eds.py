@@ -132,8 +132,8 @@ def test_plant_cli_rejects_an_eds_it_cannot_run(tmp_path: Any) -> None:
     assert "0x6041:0" in r.stderr and str(bad) in r.stderr
 
 
-@pytest.mark.parametrize("text", ["hello\nworld\n", "[1000]\nDataType=0x0007\n"
-                                  "ObjectType=0x7\nAccessType=ro\nDefaultValue=zz\n"])
+@pytest.mark.parametrize("text", ["hello\nworld\n", ("[1000]\nDataType=0x0007\n"
+                                  "ObjectType=0x7\nAccessType=ro\nDefaultValue=zz\n")])
 def test_plant_cli_names_an_unreadable_eds_in_one_line(tmp_path: Any, text: str) -> None:
     bad = tmp_path / "x.eds"
     bad.write_text(text)
