@@ -495,9 +495,8 @@ static void apply_rpdo(srt_drivecycle *dc, const srt_dc_pdo *p, const uint8_t *d
     dc->fresh_rpdo = 1;
 }
 
-static int send_tpdo(srt_drivecycle *dc, const srt_dc_pdo *p)
+static void pack_tpdo(const srt_drivecycle *dc, const srt_dc_pdo *p, uint8_t *d)
 {
-    uint8_t d[8] = {0};
     for (uint32_t i = 0; i < p->n; ++i) {
         const srt_dc_entry *e = &p->e[i];
         uint32_t u;
@@ -509,7 +508,29 @@ static int send_tpdo(srt_drivecycle *dc, const srt_dc_pdo *p)
         }
         for (uint32_t b = 0; b < e->size; ++b) d[e->offset + b] = (uint8_t)(u >> (8 * b));
     }
-    return srt_dc_send(dc, p->cob_id, d, p->size);
+}
+
+/* A TPDO due at this SYNC: synchronous (1..240) every trans_type SYNCs; event-driven (254,
+ * 255) when its data differ from what it last sent (the drive's event: a change of value,
+ * looked at once per cycle), once after it was (re)configured, and when its event timer
+ * 0x1800:5 expired (counted in SYNC periods: the drive's time base). */
+static void send_tpdo(srt_drivecycle *dc, srt_dc_pdo *p)
+{
+    const uint32_t tt = p->trans_type;
+    const int sync = tt >= 1 && tt <= 240 && dc->k % tt == 0;
+    if (!p->valid || (!sync && tt < 254)) return;
+    uint8_t d[8] = {0};
+    pack_tpdo(dc, p, d);
+    if (!sync) {
+        const int timer = p->event_us
+            && (dc->k - p->sent_k) * (uint64_t)dc->period_us >= p->event_us;
+        if (p->pending && !timer && memcmp(d, p->data, p->size) == 0) return;
+        memcpy(p->data, d, sizeof d);
+        p->pending = 1;
+        p->sent_k = dc->k;
+    }
+    if (srt_dc_send(dc, p->cob_id, d, p->size) == SRT_OK) ++dc->stats.tpdo_sent;
+    else ++dc->stats.send_errors;
 }
 
 /* ------------------------------------------------------------------ SYNC */
@@ -587,16 +608,8 @@ static void on_sync_tx(srt_drivecycle *dc, int64_t now, int32_t counter)
     if (dc->state == SRT_DC_S_QUICK_STOP && fabs(dc->m_v) < 1e-3 && dc->qs_option < 5)
         dc->state = SRT_DC_S_SWITCH_ON_DISABLED;
     update_statusword(dc);
-    if (operational) {
-        for (uint32_t i = 0; i < dc->n_tpdo; ++i) {
-            const srt_dc_pdo *p = &dc->tpdo[i];
-            if (p->valid && p->trans_type >= 1 && p->trans_type <= 240
-                && dc->k % p->trans_type == 0) {
-                if (send_tpdo(dc, p) == SRT_OK) ++dc->stats.tpdo_sent;
-                else ++dc->stats.send_errors;
-            }
-        }
-    }
+    if (operational)
+        for (uint32_t i = 0; i < dc->n_tpdo; ++i) send_tpdo(dc, &dc->tpdo[i]);
     dc->stats.last_tpdo_ns = srt_rt_now_ns();
 }
 

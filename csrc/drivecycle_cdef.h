@@ -129,8 +129,11 @@ typedef struct srt_dc_pdo {
     uint32_t n;             /* entries */
     uint32_t size;          /* bytes of the mapping */
     srt_dc_entry e[8];
-    uint32_t pending;       /* RPDO: data received since the last SYNC */
-    uint8_t data[8];
+    uint32_t pending;       /* RPDO: data received since the last SYNC; TPDO: data[] sent */
+    uint8_t data[8];        /* RPDO: the data; TPDO (254/255): what it last sent */
+    uint32_t event_us;      /* TPDO (254/255): event timer 0x1800:5 in us (0: off) */
+    uint32_t _pad;
+    uint64_t sent_k;        /* TPDO (254/255): the SYNC count when it last went out */
 } srt_dc_pdo;
 
 typedef struct srt_dc_rigid {

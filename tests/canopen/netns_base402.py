@@ -2,7 +2,8 @@
 private network namespace over udp_multicast (started by test_base402_eds_netns.py).
 
 Boot (NMT reset, boot-up), 0x1006 and the PDOs configured through the library's PDO API
-(synchronous TPDOs; the target of the mode in an RPDO), SYNC from the library, the CiA 402
+(synchronous TPDOs, or the EDS's event-driven ones with --event-tpdos; the target of the mode
+in an RPDO), SYNC from the library, the CiA 402
 walk to Operation enabled with the statusword after every step, one move in the position
 mode the device's 0x6502 offers (CSP, else IP), held, then quick stop. Writes a JSON summary;
 the test judges it. Not a test module (it opens udp_multicast: namespace only).
@@ -41,6 +42,8 @@ def main() -> int:
     ap.add_argument("--config", required=True)
     ap.add_argument("--out", required=True)
     ap.add_argument("--distance", type=int, default=40000, help="counts, motor side")
+    ap.add_argument("--event-tpdos", action="store_true",
+                    help="keep the EDS's TPDO mapping and transmission types (event-driven)")
     args = ap.parse_args()
     assert netns_is_private(), "refusing udp_multicast outside a private network namespace"
     out = Path(args.out)
@@ -112,17 +115,22 @@ def run(net: canopen.Network, args: argparse.Namespace, s: dict[str, Any]) -> No
     # PDOs: TPDO1 statusword + mode display, TPDO2 position, synchronous; RPDO1 controlword +
     # mode (as the EDS maps it), RPDO2 the position target
     node.pdo.read()
-    node.tpdo[1].clear()
-    node.tpdo[1].add_variable(0x6041)
-    node.tpdo[1].add_variable(0x6061)
-    node.tpdo[2].clear()
-    node.tpdo[2].add_variable(0x6064)
-    for n in (1, 2):
-        node.tpdo[n].trans_type = 1
-        node.tpdo[n].enabled = True
-    for n in range(3, len(node.tpdo) + 1):
-        if n in node.tpdo.map:
-            node.tpdo[n].enabled = False
+    if not args.event_tpdos:
+        node.tpdo[1].clear()
+        node.tpdo[1].add_variable(0x6041)
+        node.tpdo[1].add_variable(0x6061)
+        node.tpdo[2].clear()
+        node.tpdo[2].add_variable(0x6064)
+        for n in (1, 2):
+            node.tpdo[n].trans_type = 1
+            node.tpdo[n].enabled = True
+        for n in range(3, len(node.tpdo) + 1):
+            if n in node.tpdo.map:
+                node.tpdo[n].enabled = False
+    else:                       # event-driven, with an event timer as a refresh: the library
+        for n in node.tpdo.map:  # takes TPDOs it received twice for periodic ones and waits
+            node.tpdo[n].event_timer = 20                           # ms
+    s["tpdo_types"] = [node.tpdo[n].trans_type for n in node.tpdo.map if node.tpdo[n].enabled]
     node.rpdo[2].clear()           # the statusword (ro) into an RPDO: the device refuses
     node.rpdo[2].add_variable(0x6041)
     node.rpdo[2].enabled = True

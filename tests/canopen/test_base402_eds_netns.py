@@ -38,14 +38,17 @@ def test_base402_walks_and_moves_the_impersonated_drive(netns_run, tmp_path: Pat
     # the master here is a Python library on a shared VM
     cfg.write_text("[drive]\nsync_timeout_us = 0\nrpdo_timeout_syncs = 0\ncsp_kp = 2.0\n"
                    "csp_kd = 0.02\n[plant]\nmodel = \"rigid\"\n")
+    # four-pdo-noscale: its own TPDO mapping and transmission type 255 (event-driven)
+    event = ["--event-tpdos"] if eds == "four-pdo-noscale.eds" else []
     r = netns_run([sys.executable, str(SCRIPT), "--eds", str(path), "--config", str(cfg),
-                   "--out", str(tmp_path)], timeout=240)
+                   "--out", str(tmp_path), *event], timeout=240)
     log = tmp_path / "plant.stderr"
     err = log.read_text()[-2000:] if log.exists() else ""
     assert r.returncode == 0, (r.stderr[-3000:], err)
     s = json.loads((tmp_path / "summary.json").read_text())
     assert s["phase"] == "done" and s["plant_exit"] == 0, (s, err)
     assert s["abort_missing"] == 0x06020000
+    assert set(s["tpdo_types"]) == ({255} if event else {1})
     csp = bool(s["supported_modes"] & (1 << 7))
     if csp:
         assert s["op_mode"] == "CYCLIC SYNCHRONOUS POSITION"

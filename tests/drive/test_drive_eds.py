@@ -24,7 +24,8 @@ EDS = {name: str(files("servo_rt.data") / "eds" / f"{name}.eds")
 
 
 def cfg(name: str, **kw: Any) -> DriveConfig:
-    return dataclasses.replace(DriveConfig(**kw), eds=EDS[name])
+    """The device of EDS ``name`` (no wall-time SYNC watchdog: judged in SYNCs)."""
+    return dataclasses.replace(DriveConfig(**{"sync_timeout_us": 0, **kw}), eds=EDS[name])
 
 
 def sdo_reply(r: Any, req: bytes) -> bytes:
@@ -142,3 +143,41 @@ def test_plant_cli_names_an_unreadable_eds_in_one_line(tmp_path: Any, text: str)
                        text=True, timeout=60)
     assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
     assert r.stderr.strip().splitlines()[-1].startswith(f"servo-rt plant: error: {bad}")
+
+
+def test_event_driven_tpdos_go_out_when_their_data_change() -> None:
+    """The EDS's TPDOs are of type 255 (event-driven): sent once when the node starts, then
+    at a SYNC only if their data changed (the statusword TPDO on each transition, the
+    position TPDO while the drive moves)."""
+    def script(r: Any) -> None:
+        sdo_reply(r, f.sdo_initiate_download(0x6060, 0, b"\x0a"))
+        start_and_enable(r)
+        for _ in range(5):
+            r.rx(0x201, struct.pack("<Hb", 0x0F, 10))
+            r.rx(0x301, struct.pack("<h", 0))
+            r.sync()
+        r.rest = len([c for c, _ in r.sent if c == 0x281])
+        for _ in range(5):
+            r.rx(0x201, struct.pack("<Hb", 0x0F, 10))
+            r.rx(0x301, struct.pack("<h", 200))
+            r.sync()
+
+    a, b = both(script, cfg("four-pdo-noscale"))
+    assert_same(a, b)
+    sw = [struct.unpack("<H", d[:2])[0] for c, d in a.sent if c == 0x181]
+    assert [x & 0x6F for x in sw] == [0x21, 0x23, 0x27]     # one per transition
+    assert a.rest == 1                                  # at rest: the position once
+    assert len([c for c, _ in a.sent if c == 0x281]) == 1 + 5 - 1   # moving: each SYNC
+
+
+def test_event_timer_sends_an_unchanged_event_tpdo_every_period() -> None:
+    def script(r: Any) -> None:
+        sdo_reply(r, f.sdo_initiate_download(0x1800, 5, struct.pack("<H", 10)))   # 10 ms
+        r.rx(0x000, f.encode_nmt(f.NmtCommand.START, N))
+        for _ in range(100):                  # 50 ms at 0.5 ms, nothing changes
+            r.sync()
+
+    a, b = both(script, cfg("four-pdo-noscale"))
+    assert_same(a, b)
+    # SYNC k = 0 (the start) and then every 10 ms = 20 SYNCs: k = 20, 40, 60, 80
+    assert len([c for c, _ in a.sent if c == 0x181]) == 5

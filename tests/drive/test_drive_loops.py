@@ -18,6 +18,12 @@ from .test_drivecycle import DT, J, N, assert_same, both, rpdo, start_and_enable
 RPC = 2 * math.pi / 16384            # rad per count, the bare drive (motor side)
 
 
+def loop_cfg(**kw: Any) -> DriveConfig:
+    """The bare drive without the wall-time SYNC watchdog (these runs are judged in SYNCs;
+    a slow machine must not fault them)."""
+    return DriveConfig(sync_timeout_us=0, **kw)
+
+
 def sdo(r: Any, index: int, sub: int, fmt: str, value: float) -> None:
     r.rx(0x600 + N, f.sdo_initiate_download(index, sub, struct.pack("<" + fmt, value)))
 
@@ -68,7 +74,7 @@ def test_csp_with_offsets_follows_the_independent_recursion() -> None:
         cycles(r, n, each=lambda rr, k: rr.rx(0x301, struct.pack(
             "<ih", round(q_t[k] / RPC), 50)))
 
-    a, b = both(script, DriveConfig(csp_kp=kp, csp_kd=kd))
+    a, b = both(script, loop_cfg(csp_kp=kp, csp_kd=kd))
     assert_same(a, b)
     got = np.array([x.motor_q for x in a.records[-n:]])   # the state each step started from
     v_ff = np.full(n + 1, round(w / RPC) * RPC)
@@ -88,7 +94,7 @@ def test_csp_ramp_lag_without_velocity_offset_is_kd_w_over_kp() -> None:
         cycles(r, n, each=lambda rr, k: rr.rx(0x301, struct.pack(
             "<ih", round(w * DT * (k + 1) / RPC), 0)))
 
-    a, b = both(script, DriveConfig(csp_kp=kp, csp_kd=kd))
+    a, b = both(script, loop_cfg(csp_kp=kp, csp_kd=kd))
     assert_same(a, b)
     last = a.records[-1]
     lag = w * DT * n - last.motor_q
@@ -106,7 +112,7 @@ def test_csv_velocity_loop_against_closed_form(tn: float) -> None:
         sdo(r, 0x60FF, 0, "i", round(v_t / RPC))
         cycles(r, n)
 
-    cfg = DriveConfig(csp_kp=0.5, csp_kd=kd, csp_tn=tn)
+    cfg = loop_cfg(csp_kp=0.5, csp_kd=kd, csp_tn=tn)
     a, b = both(script, cfg, plant=lambda c: RigidInertia(J=J, b=bv))
     assert_same(a, b)
     v_cmd = round(v_t / RPC) * RPC
@@ -129,7 +135,7 @@ def test_ip_interpolates_over_0x60c2_and_needs_controlword_bit_4() -> None:
         cycles(r, 1500, cw=0x1F)                    # enable ip mode
         r.sw_on = struct.unpack("<H", read(r, 0x6041)[4:6])[0]
 
-    a, b = both(script, DriveConfig(csp_kp=0.5, csp_kd=0.01))
+    a, b = both(script, loop_cfg(csp_kp=0.5, csp_kd=0.01))
     assert_same(a, b)
     assert a.hold_q == 0.0
     assert not a.sw_off & 0x1000 and a.sw_on & 0x1000          # bit 12: ip mode active
@@ -154,7 +160,7 @@ def test_mode_display_confirms_only_once_the_drive_applied_it() -> None:
         r.rx(0x600 + N, f.sdo_initiate_download(0x6060, 0, b"\x03"))   # PV: not run here
         r.refused = [d for c, d in r.sent if c == 0x580 + N][-1]
 
-    a, b = both(script)
+    a, b = both(script, loop_cfg())
     assert_same(a, b)
     assert a.disabled[4] == 10 and a.at_once[4] == 8
     assert a.before_sync[4] == 10 and a.after_sync[4] == 9

@@ -25,7 +25,7 @@ def test_offline_drive_loops_equal_the_c_drive_cycle() -> None:
     cfg = DriveConfig(**{**{k: getattr(base, k) for k in (
         "period_us", "rated_torque_mNm", "max_torque_permille", "encoder_counts",
         "gear_motor_revs", "gear_shaft_revs")}, "csp_kp": 0.55, "csp_kd": 0.0061,
-        "csp_tn": 0.08, "plant": base.plant})
+        "csp_tn": 0.08, "sync_timeout_us": 0, "plant": base.plant})
     n = 600
     dt = cfg.period_us * 1e-6
     rpc = 2 * np.pi / cfg.encoder_counts

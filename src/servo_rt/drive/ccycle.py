@@ -133,13 +133,15 @@ class DriveCycle:
         self._push()
 
     def pdo(self, tx: bool, index: int, cob_id: int, valid: bool, trans_type: int,
-            entries: list[tuple[int, int]]) -> None:
-        """entries: (SRT_DC_O_*, SRT_CAN_T_*) packed in order."""
+            entries: list[tuple[int, int]], event_ms: int = 0) -> None:
+        """entries: (SRT_DC_O_*, SRT_CAN_T_*) packed in order; event_ms: a TPDO's event
+        timer 0x1800:5."""
         c = self._cmd
         c.op, c.arg, c.i, c.f = lib.SRT_DC_C_PDO, int(tx), 0, 0.0
         p = c.pdo
         p.index, p.cob_id, p.valid, p.trans_type, p.n = index, cob_id, int(valid), trans_type, \
             len(entries)
+        p.event_us, p.sent_k = event_ms * 1000, 0
         off = 0
         for k, (obj, typ) in enumerate(entries):
             size = _TYPE_SIZE[typ]
@@ -386,11 +388,12 @@ class CSimulatedDrive(SimulatedDrive):
                 layout = self._layout(comm0 + n, map0 + n)
                 pkey = ("pdo", tx, n)
                 if force or self._pushed.get(pkey) != layout:
-                    cob, valid, trans, entries = layout
-                    self.cyc.pdo(tx, n, cob, valid, trans, entries)
+                    cob, valid, trans, entries, event_ms = layout
+                    self.cyc.pdo(tx, n, cob, valid, trans, entries, event_ms)
                     self._pushed[pkey] = layout
 
-    def _layout(self, comm: int, mapping: int) -> tuple[int, bool, int, list[tuple[int, int]]]:
+    def _layout(self, comm: int, mapping: int
+                ) -> tuple[int, bool, int, list[tuple[int, int]], int]:
         cob = int(self.od.get(comm, 1))
         entries = []
         for s in range(1, int(self.od.get(mapping, 0)) + 1):
@@ -398,7 +401,9 @@ class CSimulatedDrive(SimulatedDrive):
             var = self.od.var(index, sub)
             entries.append((C_OBJECTS.get((index, sub), lib.SRT_DC_O_NONE),
                             _TYPE_CODE[var.dtype]))
-        return cob & 0x7FF, not cob & COB_ID_INVALID, int(self.od.get(comm, 2)), entries
+        event_ms = int(self.od.get(comm, 5)) if comm >= 0x1800 and (comm, 5) in self.od else 0
+        return cob & 0x7FF, not cob & COB_ID_INVALID, int(self.od.get(comm, 2)), entries, \
+            event_ms
 
     # ------------------------------------------------------------------ overrides
     def _apply_mode(self) -> None:

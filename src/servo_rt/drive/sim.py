@@ -72,7 +72,9 @@ class _Pdo:
     trans_type: int
     layout: struct.Struct
     vars: list[Variable]
-    pending: bytes | None = None     # RPDO data received since the last SYNC
+    pending: bytes | None = None     # RPDO data received since the last SYNC; TPDO: last sent
+    event_ms: int = 0                # TPDO (254/255): event timer 0x1800:5, ms (0: off)
+    sent_k: int = 0                  # TPDO (254/255): the SYNC count when it last went out
 
 
 @dataclass
@@ -197,24 +199,39 @@ class SimulatedDrive:
             if not ok or nbits != PdoMapping.from_od(od, [(index, sub)]).size * 8:
                 raise SdoAbortError(f.SdoAbort.NOT_MAPPABLE, f"0x{index:04X}:{sub}")
 
+        def rebuild_hook(var: Variable, value: Value) -> None:
+            var.value = value
+            self._build_pdos()
+
         od.var(comm, 1).hook = cob_hook
         od.var(comm, 2).hook = type_hook
+        if not rx and (comm, 5) in od:
+            od.var(comm, 5).hook = rebuild_hook     # the event timer
         od.var(mapping, 0).hook = count_hook
         for s in od.objects[mapping].subs:
             if s:
                 od.var(mapping, s).hook = entry_hook
 
-    def _build_pdos(self) -> None:
+    def _build_pdos(self, keep: bool = True) -> None:
         def build(comm: int, mapping: int) -> _Pdo:
             cob = int(self.od.get(comm, 1))
             entries = [split_entry(int(self.od.get(mapping, s)))
                        for s in range(1, int(self.od.get(mapping, 0)) + 1)]
             layout = PdoMapping.from_od(self.od, [(i, s) for i, s, _ in entries])
+            event = int(self.od.get(comm, 5)) if comm >= 0x1800 and (comm, 5) in self.od else 0
             return _Pdo(cob & 0x7FF, not cob & COB_ID_INVALID, int(self.od.get(comm, 2)),
-                        layout.struct, [self.od.var(i, s) for i, s, _ in entries])
+                        layout.struct, [self.od.var(i, s) for i, s, _ in entries],
+                        event_ms=event)
 
+        old = self._tpdos if keep else []
         self._rpdos = [build(0x1400 + n, 0x1600 + n) for n in range(self.n_rpdo)]
         self._tpdos = [build(0x1800 + n, 0x1A00 + n) for n in range(self.n_tpdo)]
+        for new, was in zip(self._tpdos, old):     # an unchanged TPDO keeps what it last sent
+            if (new.cob_id, new.valid, new.trans_type, new.event_ms,
+                    [(v.index, v.sub) for v in new.vars]) == (
+                    was.cob_id, was.valid, was.trans_type, was.event_ms,
+                    [(v.index, v.sub) for v in was.vars]):
+                new.pending, new.sent_k = was.pending, was.sent_k
         self._by_cob = {p.cob_id: p for p in self._rpdos if p.valid}
 
     def _on_mode(self, var: Variable, value: Value) -> None:
@@ -248,7 +265,7 @@ class SimulatedDrive:
         """Power-on / reset node: defaults, plant reset, boot-up message, pre-operational."""
         self.od.reset()
         self.sdo.reset()
-        self._build_pdos()
+        self._build_pdos(keep=False)
         self.state = State.SWITCH_ON_DISABLED        # transition 1 is automatic
         self._prev_cw = 0
         self._k = 0
@@ -484,6 +501,24 @@ class SimulatedDrive:
                                     m.motor_v, m.link_q, m.link_tip_acc,
                                     int(self.od.get(o.POSITION_ACTUAL))))
 
+    def _tpdo_due(self, pdo: _Pdo) -> bytes | None:
+        """The TPDO's data if it goes out at this SYNC (csrc/drivecycle.c send_tpdo):
+        synchronous every trans_type SYNCs, event-driven (254/255) when its data changed
+        since it last went out, once after it was configured, and when its event timer
+        0x1800:5 expired (in SYNC periods)."""
+        tt = pdo.trans_type
+        sync = 1 <= tt <= 240 and self._k % tt == 0
+        if not pdo.valid or (not sync and tt < 254):
+            return None
+        data = pdo.layout.pack(*[v.value for v in pdo.vars])
+        if not sync:
+            timer = pdo.event_ms and (self._k - pdo.sent_k) * self.period_us >= \
+                pdo.event_ms * 1000
+            if data == pdo.pending and not timer:
+                return None
+            pdo.pending, pdo.sent_k = data, self._k     # TPDO: what it last sent, when
+        return data
+
     def _on_sync(self, now: float, counter: int | None = None) -> list[Frame]:
         self.stats.syncs += 1
         self._sync_ref = now
@@ -512,8 +547,9 @@ class SimulatedDrive:
         # Sample at SYNC and send the synchronous TPDOs (state at time k * dt).
         if operational:
             for pdo in self._tpdos:
-                if pdo.valid and 1 <= pdo.trans_type <= 240 and self._k % pdo.trans_type == 0:
-                    out.append((pdo.cob_id, pdo.layout.pack(*[v.value for v in pdo.vars])))
+                data = self._tpdo_due(pdo)
+                if data is not None:
+                    out.append((pdo.cob_id, data))
                     self.stats.tpdo_sent += 1
         # Step the physics exactly one communication cycle period.
         dt = self.period_us * 1e-6
