@@ -17,7 +17,7 @@ import tempfile
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 from servo_rt.demo.analysis import (
     METRIC_UNITS,
@@ -39,6 +39,9 @@ from servo_rt.jsonreport import write_json
 
 LEAD_S = 0.02     # s: the offline session starts its first move this long after t = 0
 ATTEMPTS = 3      # sessions at most when one ends in a timing FAULT (a stall of this machine)
+R = TypeVar("R")
+A = TypeVar("A")
+S = TypeVar("S", bound=DemoSession)
 
 
 class Progress:
@@ -220,23 +223,66 @@ def run_stage(out: Path, interface: str, channel: str, bus: str, *, rt_priority:
     """The bus part of the demo. A session that ends in a timing FAULT (a stall of this
     machine, see servo_rt.daemon.state.timing_fault) runs again, up to ``attempts`` sessions
     in all; the report names the attempts that were cut short. Any other failure ends it."""
+    progress = progress or Progress()
+    return stage(out, interface,
+                 lambda work: DemoSession(out, work, interface, channel, progress,
+                                          rt_priority=rt_priority),
+                 lambda session: session.run_moves(SESSION), analyse,
+                 lambda session, runs, res, t, retried: report(out, bus, runs, res, session, t,
+                                                               retried),
+                 progress, attempts)
+
+
+def stage(out: Path, interface: str, make: Callable[[Path], S], body: Callable[[S], R],
+          analyse_fn: Callable[[S, R, Callable[[str], None]], A],
+          report_fn: Callable[[S, R, A, float, list[str]], Any],
+          progress: Callable[[str], None], attempts: int = ATTEMPTS) -> int:
+    """A demo's bus part: the sessions (:func:`run_sessions`), the checks of what the daemon
+    left, the analysis and the report; the exit status."""
     from servo_rt.bus import netns_is_private
 
-    progress = progress or Progress()
     if interface == "udp_multicast" and not netns_is_private():
         print("servo-rt demo: error: refusing udp_multicast outside a private network "
               "namespace (it would send multicast onto the network)", file=sys.stderr)
         return 2
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.monotonic()
+    got = run_sessions(make, body, attempts, progress)
+    if isinstance(got, int):
+        return got
+    session, runs, retried = got
+    if session.daemon_rc != 0:
+        print(f"servo-rt demo: error: the daemon exited with status {session.daemon_rc}; "
+              f"see {session.daemon_out}", file=sys.stderr)
+        return 1
+    if not session.record.exists():
+        print(f"servo-rt demo: error: the daemon wrote no recording ({session.record})",
+              file=sys.stderr)
+        return 1
+    try:
+        res = analyse_fn(session, runs, progress)
+    except (AlignmentError, OSError) as exc:
+        print(f"servo-rt demo: error: cannot line up the drive logs and the recording: {exc}",
+              file=sys.stderr)
+        return 1
+    report_fn(session, runs, res, time.monotonic() - t0, retried)
+    return 0
+
+
+def run_sessions(make: Callable[[Path], S], body: Callable[[S], R],
+                 attempts: int, progress: Callable[[str], None]
+                 ) -> tuple[S, R, list[str]] | int:
+    """Start a session (in a fresh work folder), run ``body`` on it, stop it. A session that
+    ends in a timing FAULT (a stall of this machine, see servo_rt.daemon.state.timing_fault)
+    runs again, up to ``attempts`` sessions in all. Returns (the session that ran to the end,
+    what ``body`` returned, the notes of the attempts cut short), or the exit status."""
     retried: list[str] = []
     for attempt in range(1, attempts + 1):
         with tempfile.TemporaryDirectory(prefix="servo-rt-demo-") as work:
-            session = DemoSession(out, Path(work), interface, channel, progress,
-                                  rt_priority=rt_priority)
+            session = make(Path(work))
             try:
                 session.start()
-                runs = session.run_moves(SESSION)
+                result = body(session)
                 session.stop()
             except DemoFailure as exc:
                 session.close()      # the drive and daemon stopped before anything is said
@@ -249,8 +295,8 @@ def run_stage(out: Path, interface: str, channel: str, bus: str, *, rt_priority:
                                f"({exc.timing})")
                 progress(f"{retried[-1]}: this machine stalled the loop or the drive process "
                          "longer than the watchdogs allow (a real-time PC does not); the "
-                         "daemon faulted as it must. Starting the session again with a new "
-                         "drive and daemon")
+                         "daemon faulted as it must. Starting the session again with new "
+                         "drives and daemon")
                 continue
             except KeyboardInterrupt:
                 session.close()
@@ -258,23 +304,8 @@ def run_stage(out: Path, interface: str, channel: str, bus: str, *, rt_priority:
                 return 130
             finally:
                 session.close()
-        break
-    if session.daemon_rc != 0:
-        print(f"servo-rt demo: error: the daemon exited with status {session.daemon_rc}; "
-              f"see {session.daemon_out}", file=sys.stderr)
-        return 1
-    if not session.record.exists():
-        print(f"servo-rt demo: error: the daemon wrote no recording ({session.record})",
-              file=sys.stderr)
-        return 1
-    try:
-        res = analyse(session, runs, progress)
-    except AlignmentError as exc:
-        print(f"servo-rt demo: error: cannot line up the drive log and the recording: {exc}",
-              file=sys.stderr)
-        return 1
-    report(out, bus, runs, res, session, time.monotonic() - t0, retried)
-    return 0
+        return session, result, retried
+    return 1
 
 
 def main(argv: Sequence[str] | None = None) -> int:
