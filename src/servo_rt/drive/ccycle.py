@@ -32,9 +32,8 @@ from servo_rt.canopen.pdo import COB_ID_INVALID, split_entry
 from servo_rt.cia402 import objects as o
 from servo_rt.cia402.statemachine import State
 from servo_rt.core.ffi import check, ffi, lib
-from servo_rt.drive.od import N_RPDO, N_TPDO
 from servo_rt.drive.plant_port import PlantPort, RigidInertia
-from servo_rt.drive.sim import Frame, SimulatedDrive, StepRecord
+from servo_rt.drive.sim import Frame, SimulatedDrive, StepRecord, ip_period_s
 from servo_rt.errors import InputError
 
 log = logging.getLogger(__name__)
@@ -58,6 +57,9 @@ C_OBJECTS: dict[tuple[int, int], int] = {
     (o.TORQUE_OFFSET, 0): lib.SRT_DC_O_TORQUE_OFFSET,
     (o.LINK_STATE, 1): lib.SRT_DC_O_LINK_Q,
     (o.LINK_STATE, 2): lib.SRT_DC_O_LINK_ACC,
+    (o.TARGET_VELOCITY, 0): lib.SRT_DC_O_TARGET_VELOCITY,
+    (o.VELOCITY_OFFSET, 0): lib.SRT_DC_O_VELOCITY_OFFSET,
+    (o.IP_DATA, 1): lib.SRT_DC_O_IP_DATA,
 }
 _FLOAT_OBJECTS = {lib.SRT_DC_O_LINK_Q, lib.SRT_DC_O_LINK_ACC}
 
@@ -131,13 +133,15 @@ class DriveCycle:
         self._push()
 
     def pdo(self, tx: bool, index: int, cob_id: int, valid: bool, trans_type: int,
-            entries: list[tuple[int, int]]) -> None:
-        """entries: (SRT_DC_O_*, SRT_CAN_T_*) packed in order."""
+            entries: list[tuple[int, int]], event_ms: int = 0) -> None:
+        """entries: (SRT_DC_O_*, SRT_CAN_T_*) packed in order; event_ms: a TPDO's event
+        timer 0x1800:5."""
         c = self._cmd
         c.op, c.arg, c.i, c.f = lib.SRT_DC_C_PDO, int(tx), 0, 0.0
         p = c.pdo
         p.index, p.cob_id, p.valid, p.trans_type, p.n = index, cob_id, int(valid), trans_type, \
             len(entries)
+        p.event_us, p.sent_k = event_ms * 1000, 0
         off = 0
         for k, (obj, typ) in enumerate(entries):
             size = _TYPE_SIZE[typ]
@@ -317,7 +321,7 @@ class CSimulatedDrive(SimulatedDrive):
     def _pull(self) -> Any:
         """The C side's status; its objects copied into the dictionary."""
         s = self.cyc.snapshot()
-        for (index, sub), code in C_OBJECTS.items():
+        for (index, sub), code in self._c_objects.items():
             var = self.od.var(index, sub)
             var.value = float(s.obj_f[code]) if code in _FLOAT_OBJECTS else int(s.obj_i[code])  # type: ignore[assignment]
         self.state = STATES[s.state]
@@ -331,12 +335,17 @@ class CSimulatedDrive(SimulatedDrive):
             setattr(self.stats, name, int(getattr(st, name)))
         return s
 
+    @property
+    def _c_objects(self) -> dict[tuple[int, int], int]:
+        """The C side's objects this dictionary has (a device of --eds may lack some)."""
+        return {k: c for k, c in C_OBJECTS.items() if k in self.od}
+
     def _objects(self) -> dict[int, Value]:
-        return {code: self.od.get(i, s) for (i, s), code in C_OBJECTS.items()}
+        return {code: self.od.get(i, s) for (i, s), code in self._c_objects.items()}
 
     def _push_objects(self, before: dict[int, Value] | None) -> None:
         """Send the C side the objects that differ from ``before`` (all if None)."""
-        for (index, sub), code in C_OBJECTS.items():
+        for (index, sub), code in self._c_objects.items():
             v = self.od.get(index, sub)
             if before is not None and before[code] == v:
                 continue
@@ -349,17 +358,20 @@ class CSimulatedDrive(SimulatedDrive):
 
     def _push_config(self, force: bool = False) -> None:
         """Parameters and PDO layouts the cycle reads, where they changed (or all)."""
-        g = self.od.get
+        g = self.opt
         sc = self.scaling
         P = lib
         params: list[tuple[int, int, float]] = [
             (P.SRT_DC_P_SYNC_COB, int(g(o.COB_ID_SYNC)) & 0x7FF, 0.0),
-            (P.SRT_DC_P_PERIOD_US, int(g(o.COMM_CYCLE_PERIOD)), 0.0),
+            (P.SRT_DC_P_PERIOD_US, self.period_us, 0.0),
             (P.SRT_DC_P_SYNC_OVERFLOW, int(g(o.SYNC_OVERFLOW)), 0.0),
             (P.SRT_DC_P_SYNC_TIMEOUT_US, int(g(o.SYNC_TIMEOUT)), 0.0),
             (P.SRT_DC_P_RPDO_TIMEOUT, int(g(o.RPDO_TIMEOUT)), 0.0),
             (P.SRT_DC_P_KP, 0, float(g(o.CSP_GAINS, 1))),
             (P.SRT_DC_P_KD, 0, float(g(o.CSP_GAINS, 2))),
+            (P.SRT_DC_P_TN, 0, float(g(o.CSP_GAINS, 3))),
+            (P.SRT_DC_P_IP_PERIOD, 0, ip_period_s(self)),
+            (P.SRT_DC_P_MODES, self.supported_modes, 0.0),
             (P.SRT_DC_P_QS_OPTION, int(g(o.QUICK_STOP_OPTION)), 0.0),
             (P.SRT_DC_P_MAX_TORQUE, int(g(o.MAX_TORQUE)), 0.0),
             (P.SRT_DC_P_RAD_PER_COUNT, 0, sc.rad_per_count),
@@ -370,17 +382,18 @@ class CSimulatedDrive(SimulatedDrive):
             if force or self._pushed.get(key) != (iv, fv):
                 self.cyc.command(P.SRT_DC_C_PARAM, code, iv, fv)
                 self._pushed[key] = (iv, fv)
-        for tx, comm0, map0, n_pdo in ((False, 0x1400, 0x1600, N_RPDO),
-                                       (True, 0x1800, 0x1A00, N_TPDO)):
+        for tx, comm0, map0, n_pdo in ((False, 0x1400, 0x1600, self.n_rpdo),
+                                       (True, 0x1800, 0x1A00, self.n_tpdo)):
             for n in range(n_pdo):
                 layout = self._layout(comm0 + n, map0 + n)
                 pkey = ("pdo", tx, n)
                 if force or self._pushed.get(pkey) != layout:
-                    cob, valid, trans, entries = layout
-                    self.cyc.pdo(tx, n, cob, valid, trans, entries)
+                    cob, valid, trans, entries, event_ms = layout
+                    self.cyc.pdo(tx, n, cob, valid, trans, entries, event_ms)
                     self._pushed[pkey] = layout
 
-    def _layout(self, comm: int, mapping: int) -> tuple[int, bool, int, list[tuple[int, int]]]:
+    def _layout(self, comm: int, mapping: int
+                ) -> tuple[int, bool, int, list[tuple[int, int]], int]:
         cob = int(self.od.get(comm, 1))
         entries = []
         for s in range(1, int(self.od.get(mapping, 0)) + 1):
@@ -388,9 +401,14 @@ class CSimulatedDrive(SimulatedDrive):
             var = self.od.var(index, sub)
             entries.append((C_OBJECTS.get((index, sub), lib.SRT_DC_O_NONE),
                             _TYPE_CODE[var.dtype]))
-        return cob & 0x7FF, not cob & COB_ID_INVALID, int(self.od.get(comm, 2)), entries
+        event_ms = int(self.od.get(comm, 5)) if comm >= 0x1800 and (comm, 5) in self.od else 0
+        return cob & 0x7FF, not cob & COB_ID_INVALID, int(self.od.get(comm, 2)), entries, \
+            event_ms
 
     # ------------------------------------------------------------------ overrides
+    def _apply_mode(self) -> None:
+        """The C side applies 0x6060 (csrc/drivecycle.c apply_mode)."""
+
     def _on_controlword_sdo(self, var: Variable, value: Value) -> None:
         if self.cycle is not None:
             self.cyc.command(lib.SRT_DC_C_CONTROLWORD, i=int(value))  # type: ignore[call-overload]
@@ -470,7 +488,7 @@ class CSimulatedDrive(SimulatedDrive):
                                     int(r.position_counts)))
 
     def next_deadline(self, now: float) -> float:
-        hb_ms = int(self.od.get(o.PRODUCER_HEARTBEAT))
+        hb_ms = int(self.opt(o.PRODUCER_HEARTBEAT))
         t = now + 0.05
         if hb_ms and self._last_hb is not None:
             t = min(t, self._last_hb + hb_ms * 1e-3)
