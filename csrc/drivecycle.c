@@ -566,6 +566,14 @@ static void catch_up(srt_drivecycle *dc, int32_t counter)
     if (counter < 0 || last < 0 || dc->sync_overflow < 2) return;
     const int32_t ov = (int32_t)dc->sync_overflow;
     const int32_t missing = (((counter - last - 1) % ov) + ov) % ov;
+    /* more lost SYNCs than half the counter's range, or than the SYNC watchdog allows, is
+     * not a gap but a counter out of step (corrupted, restarted, gone back): take it as the
+     * new count, step nothing */
+    if (missing > ov / 2
+        || (dc->sync_timeout_us && (uint64_t)missing * dc->period_us > dc->sync_timeout_us)) {
+        ++dc->stats.sync_jumps;
+        return;
+    }
     const double dt = (double)dc->period_us * 1e-6;
     for (int32_t i = 0; i < missing; ++i) {
         ++dc->stats.syncs_lost;

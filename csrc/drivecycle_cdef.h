@@ -190,6 +190,7 @@ typedef struct srt_dc_stats {
     uint64_t rpdo_missed;
     uint64_t syncs_lost;
     uint64_t tpdo_sent;
+    uint64_t sync_jumps;    /* counter gaps longer than the SYNC watchdog: resynchronised */
     uint64_t own;           /* our own frames looped back (UDPMC), dropped */
     uint64_t to_python;     /* frames handed to the rx ring */
     uint64_t rx_lost;       /* rx ring full */

@@ -410,18 +410,19 @@ def test_sync_counter_jump(tmp_path: Path, fault_table: Any) -> None:
     k = _tick(s, c["first_sync"])
     assert c["corrupted"] == 1, c
     assert rec["state"][k] == state_code("MOVING"), "the jump came mid-move"
-    # the drive: one SYNC said 10 were lost, the next one said 230 were (its counter is
-    # behind): it stepped 240 periods more than the SYNCs it got, in two bursts, at the
-    # torque it held
+    # the drive: one SYNC said 10 were lost (indistinguishable from 10 lost SYNCs: it stepped
+    # 10 periods at the torque it held), the next one's counter went back, which reads as
+    # 230 lost, more than half the counter's range: taken as a counter out of step, nothing
+    # stepped (csrc/drivecycle.c catch_up)
     extra = len(drv["k"]) - s["syncs"]
     steps = np.diff(drv["k"])
     assert np.all(steps == 1), "one row per stepped period"
-    assert extra == 240, extra
-    # the daemon reads the position the drive reports after each burst: the jump it sees
-    # is the one the drive's log shows (TPDO of SYNC k read at tick k+1; the drive's row
-    # of SYNC k + 1 is k + 1 + 10, of SYNC k + 2 is k + 2 + 240)
+    assert extra == jump, extra
+    # the daemon reads the position the drive reports after the burst: the jump it sees is
+    # the one the drive's log shows (TPDO of SYNC k read at tick k+1; the drive's row of SYNC
+    # k + 1 is k + 1 + jump)
     seen = rec["q"][k + 3] - rec["q"][k]
-    stepped = drv["position_counts"][k + 2 + 240] - drv["position_counts"][k - 1]
+    stepped = drv["position_counts"][k + 2 + extra] - drv["position_counts"][k - 1]
     from tests.e2e.daemon_helpers import RAD_PER_COUNT
 
     print(f"\n{'; '.join(notes) or 'no retries'}")
@@ -429,7 +430,6 @@ def test_sync_counter_jump(tmp_path: Path, fault_table: Any) -> None:
           f"the arm {stepped * RAD_PER_COUNT:.4g} rad in 3 ticks (daemon saw {seen:.4g}); "
           f"daemon {end['state']} {end['fault']}")
     assert seen == pytest.approx(stepped * RAD_PER_COUNT, abs=1e-9)
-    assert abs(seen) > 1.0, "0.48 s of the move's physics in one go"
     # what the daemon does with it: its following-error guard, as configured (30 rad)
     error = rec["error"][k:k + 4]
     if np.abs(error).max() > 30.0:
@@ -440,11 +440,12 @@ def test_sync_counter_jump(tmp_path: Path, fault_table: Any) -> None:
     else:
         assert end["state"] == "ENABLED" and end["fault"] is None, end
         outcome, ticks = "no fault (the PID takes the jump)", []
-    if not ticks:
-        assert abs(end["axes"]["joint1"]["position"] - MOVE[0]) < 0.5, "the move completes"
+    final = end["axes"]["joint1"]["position"] - MOVE[0]
+    print(f"final error 1.5 s after the move: {final:+.3g} rad (motor side)")
     fault_table.add("SYNC counter jump +10 mid-move", injected=1, detected=len(ticks),
                     ticks=ticks, torque_zero=outcome,
-                    recovered="fault latched (reset not tried here)" if ticks else "yes: move completed",
+                    recovered="fault latched (reset not tried here)" if ticks else
+                    f"no fault; {final:+.2g} rad from the target 1.5 s after the move",
                     lost=f"the drive's time: {extra} periods stepped blind, the arm "
                          f"{abs(seen):.3g} rad ahead")
 

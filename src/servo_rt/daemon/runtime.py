@@ -346,9 +346,11 @@ class Daemon:
 
     def _wait_for_emcy(self, st: Any, al: AxisLink) -> bool:
         """A drive fault is reported with the drive's EMCY, which says why (it comes with the
-        fault bit or a few ms later): True while it is awaited (at most EMCY_WAIT_S). The
-        torque is already zero: the servo thread latched the fault in its cycle."""
-        if fault_name(int(st.ax[al.joint.index].fault)) != "drive-fault" or al.emcy_detail:
+        fault bit or a few ms later; an EMCY the servo thread latched on reaches this thread
+        through the frame ring): True while it is awaited (at most EMCY_WAIT_S). The torque
+        is already zero: the servo thread latched the fault in its cycle."""
+        if fault_name(int(st.ax[al.joint.index].fault)) not in ("drive-fault", "emcy") \
+                or al.emcy_detail:
             return False
         now = time.monotonic()
         if al.fault_pending_since is None:

@@ -331,7 +331,7 @@ class CSimulatedDrive(SimulatedDrive):
         self._limited = bool(s.limited)
         st = s.stats
         for name in ("syncs", "rpdo_received", "rpdo_length_errors", "rpdo_missed",
-                     "syncs_lost", "tpdo_sent"):
+                     "syncs_lost", "tpdo_sent", "sync_jumps"):
             setattr(self.stats, name, int(getattr(st, name)))
         return s
 

@@ -43,6 +43,7 @@ class DriveStats:
     rpdo_length_errors: int = 0
     rpdo_missed: int = 0         # SYNC cycles in Operation enabled without a new RPDO
     syncs_lost: int = 0          # gaps in the SYNC counter: periods stepped without a SYNC
+    sync_jumps: int = 0          # counter gaps longer than the SYNC watchdog: resynchronised
     tpdo_sent: int = 0
     emcy_sent: int = 0
 
@@ -477,12 +478,19 @@ class SimulatedDrive:
     # ------------------------------------------------------------------ SYNC
     def _catch_up(self, counter: int | None) -> None:
         """SYNCs lost on the way (UDP) show as a gap in the SYNC counter (0x1019 >= 2): the
-        physics still advances one period per SYNC the master sent, with the torque held."""
+        physics still advances one period per SYNC the master sent, with the torque held. A
+        gap longer than half the counter's range or than the SYNC watchdog allows is a counter
+        out of step (corrupted, restarted, gone back), not lost SYNCs: taken as the new count,
+        nothing stepped."""
         overflow = int(self.opt(o.SYNC_OVERFLOW))
         last, self._last_counter = self._last_counter, counter
         if counter is None or last is None or overflow < 2:
             return
         missing = (counter - last - 1) % overflow
+        timeout_us = int(self.opt(o.SYNC_TIMEOUT))
+        if missing > overflow // 2 or (timeout_us and missing * self.period_us > timeout_us):
+            self.stats.sync_jumps += 1
+            return
         dt = self.period_us * 1e-6
         for _ in range(missing):
             self.stats.syncs_lost += 1
