@@ -172,6 +172,10 @@ class ControlSection:
     max_line_bytes: int = 1 << 16       # longest request line accepted (json.loads holds the
                                         # GIL: 0.9 ms for 70 kB, 6.6 ms for 700 kB measured)
     max_clients: int = 16
+    # peers (SO_PEERCRED, Linux) allowed beside the daemon's own user and root: uids, and
+    # gids (primary or supplementary group of the peer's user); TOML: names or numbers
+    allow_users: tuple[int, ...] = ()
+    allow_groups: tuple[int, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -513,9 +517,35 @@ def _control(t: _Table | None) -> ControlSection:
     s = ControlSection(socket=sock, mode=mode, group=t.string("group", d.group),
                        max_line_bytes=t.integer("max_line_bytes", d.max_line_bytes, ge=1024,
                                                 le=64 << 20),
-                       max_clients=t.integer("max_clients", d.max_clients, ge=1, le=1024))
+                       max_clients=t.integer("max_clients", d.max_clients, ge=1, le=1024),
+                       allow_users=_ids(t, "allow_users", "user"),
+                       allow_groups=_ids(t, "allow_groups", "group"))
     t.finish()
     return s
+
+
+def _ids(t: _Table, key: str, kind: str) -> tuple[int, ...]:
+    """A list of user (group) names or numeric ids as ids; an unknown name is an error."""
+    import grp
+    import pwd
+
+    v = t.raw(key, False)
+    if v is None:
+        return ()
+    if not isinstance(v, list):
+        t.fail(key, f"expected a list of {kind} names or ids, got {_tname(v)} {v!r}")
+    out = []
+    for i, x in enumerate(v):
+        if isinstance(x, int) and not isinstance(x, bool) and x >= 0:
+            out.append(x)
+        elif isinstance(x, str) and x:
+            try:
+                out.append(pwd.getpwnam(x).pw_uid if kind == "user" else grp.getgrnam(x).gr_gid)
+            except KeyError:
+                t.fail(f"{key}[{i}]", f"no {kind} {x!r} on this machine")
+        else:
+            t.fail(f"{key}[{i}]", f"expected a {kind} name or an id >= 0, got {_tname(x)} {x!r}")
+    return tuple(out)
 
 
 def _telemetry(t: _Table | None) -> TelemetrySection:

@@ -31,6 +31,7 @@ E_TOO_LONG = "line-too-long"
 E_STATE = "state"                  # not allowed in the daemon's state (e.g. move while IDLE)
 E_AXIS = "unknown-axis"
 E_BUSY = "busy"                    # too many clients, queue full, ...
+E_PERMISSION = "permission"        # the peer's user may not use the socket ([control] allow_*)
 E_INTERNAL = "internal"            # a bug in servo-rt; the daemon stays up
 
 COMMANDS = ("enable", "disable", "move", "append", "stop", "quick-stop", "fault-reset",

@@ -512,7 +512,10 @@ class Daemon:
             self._dma.close()
         if self.recorder is not None:
             path = self.recorder.save()
-            log.info("telemetry written to %s", path)
+            ticks = int(servo.cdata.loop.ticks) if servo is not None else 0
+            # the soak (servo_rt.soak) checks rows == ticks: every tick accounted for
+            log.info("telemetry written to %s: %d rows, %d loop ticks", path,
+                     self.recorder.rows, ticks)
 
 
 def install_signal_handlers(daemon: Daemon) -> None:
@@ -547,7 +550,9 @@ def run_daemon(cfg: DaemonConfig, *, record: str | None = None, boot_timeout: fl
     install_signal_handlers(daemon)
     server = ControlServer(daemon, cfg.control.socket, mode=cfg.control.mode,
                            group=cfg.control.group, max_line_bytes=cfg.control.max_line_bytes,
-                           max_clients=cfg.control.max_clients)
+                           max_clients=cfg.control.max_clients,
+                           allow_users=cfg.control.allow_users,
+                           allow_groups=cfg.control.allow_groups)
     try:
         # the control thread starts before the servo thread locks the memory
         daemon.start(boot_timeout=boot_timeout, before_loop=server.start)

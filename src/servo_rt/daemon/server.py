@@ -11,6 +11,13 @@
   subscriber is dropped (and counted), never queued without bound.
 * The socket file gets ``mode`` (0660) right after bind; a stale socket file (nobody listening)
   is replaced, a live one or any other file is an error. There is no network listener.
+* On Linux the peer's credentials (SO_PEERCRED) are checked on accept: the daemon's own user,
+  root, and the users and groups of ``[control] allow_users`` / ``allow_groups`` may connect;
+  anyone else gets one ``permission`` error line, is closed, and is logged (at most a line a
+  second, with the count of the others).
+* At most ``LINES_PER_ROUND`` lines of one client are handled before the others get their
+  turn (a client pipelining thousands of requests does not starve the rest); meanwhile its
+  socket is not read (the kernel's buffer holds it back).
 """
 from __future__ import annotations
 
@@ -19,10 +26,13 @@ import errno
 import grp
 import logging
 import os
+import pwd
 import selectors
 import socket
 import stat
+import struct
 import threading
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Self
@@ -37,6 +47,9 @@ log = logging.getLogger("servo_rt.daemon.server")
 
 _LISTEN = object()
 _WAKE = object()
+LINES_PER_ROUND = 32          # lines of one client handled before the next client's turn
+BACKLOG = 128                 # listen() backlog: a burst of connects is queued, not refused
+REFUSAL_LOG_S = 1.0           # s, at most one log line per this for refused peers
 
 
 @dataclass
@@ -51,9 +64,10 @@ class _Subscription:
 class _Conn:
     sock: socket.socket
     n: int
-    inbuf: bytearray = field(default_factory=bytearray)
+    inbuf: bytearray = field(default_factory=bytearray)   # received, not yet handled
     outbuf: bytearray = field(default_factory=bytearray)
     discarding: bool = False        # inside an oversized line: drop until its newline
+    held: bool = False              # lines left over from its round: not read meanwhile
     sub: _Subscription | None = None
     requests: int = 0
 
@@ -64,7 +78,8 @@ class ControlServer:
     def __init__(self, controller: Controller, path: str | os.PathLike[str], *,
                  mode: int = 0o660, group: str = "", max_line_bytes: int = 1 << 20,
                  max_clients: int = 16, max_out_bytes: int = 8 << 20,
-                 telemetry_period_s: float = 0.02) -> None:
+                 telemetry_period_s: float = 0.02, allow_users: tuple[int, ...] = (),
+                 allow_groups: tuple[int, ...] = ()) -> None:
         self.controller = controller
         self.path = str(path)
         self.mode = mode
@@ -82,6 +97,13 @@ class ControlServer:
         self._counter = 0
         self.errors_replied = 0     # error replies sent (for tests and status)
         self.error: BaseException | None = None
+        self.allow_users = frozenset({0, os.geteuid(), *allow_users})
+        self.allow_groups = frozenset(allow_groups)
+        self._peer_ok: dict[tuple[int, int], bool] = {}
+        self.refused = 0            # peers refused by their credentials
+        self._refused_unlogged = 0
+        self._refusal_logged = -REFUSAL_LOG_S
+        self._backlog: set[int] = set()   # clients with lines left over from their round
 
     # ---- life cycle ------------------------------------------------------------------------
     def start(self) -> None:
@@ -145,7 +167,7 @@ class ControlServer:
                 except KeyError:
                     raise InputError(f"control.group: no group {self.group!r}") from None
                 os.chown(self.path, -1, gid)
-            sock.listen(16)
+            sock.listen(BACKLOG)
             sock.setblocking(False)
         except OSError as exc:
             sock.close()
@@ -179,7 +201,8 @@ class ControlServer:
         try:
             while not self._stopping:
                 subs = any(c.sub is not None for c in self._conns.values())
-                events = self._sel.select(self.telemetry_period_s if subs else 1.0)
+                wait = 0.0 if self._backlog else self.telemetry_period_s if subs else 1.0
+                events = self._sel.select(wait)
                 for key, mask in events:
                     if key.data is _LISTEN:
                         self._accept()
@@ -192,6 +215,11 @@ class ControlServer:
                             self._on_readable(conn)
                         if mask & selectors.EVENT_WRITE and conn.n in self._conns:
                             self._flush(conn)
+                for n in list(self._backlog):
+                    if n in self._conns:
+                        self._handle_lines(self._conns[n])
+                    else:
+                        self._backlog.discard(n)
                 if subs:
                     self._pump_telemetry()
         except BaseException as exc:
@@ -209,6 +237,8 @@ class ControlServer:
                 log.warning("accept failed: %s", exc)
                 return
             sock.setblocking(False)
+            if not self._peer_allowed(sock):
+                continue
             if len(self._conns) >= self.max_clients:
                 self._reap()
             if len(self._conns) >= self.max_clients:
@@ -221,6 +251,56 @@ class ControlServer:
             conn = _Conn(sock, self._counter)
             self._conns[conn.n] = conn
             self._sel.register(sock, selectors.EVENT_READ, conn)
+
+    def _peer_allowed(self, sock: socket.socket) -> bool:
+        """SO_PEERCRED (Linux) against the allow-list; a refused peer gets one error line and
+        is closed. Where the option does not exist the socket file's mode is the check."""
+        opt = getattr(socket, "SO_PEERCRED", None)
+        if opt is None:
+            return True
+        try:
+            pid, uid, gid = struct.unpack("3i", sock.getsockopt(socket.SOL_SOCKET, opt,
+                                                                struct.calcsize("3i")))
+        except OSError as exc:
+            log.warning("control socket: cannot read the peer's credentials (%s): refused", exc)
+            sock.close()
+            return False
+        ok = self._peer_ok.get((uid, gid))
+        if ok is None:
+            ok = self._peer_ok[(uid, gid)] = self._allowed(uid, gid)
+        if ok:
+            return True
+        name = _user_name(uid)
+        self.refused += 1
+        with contextlib.suppress(OSError):
+            sock.send(P.error_reply(None, P.E_PERMISSION,
+                                    f"user {name} (uid {uid}) may not use this control socket "
+                                    "(allowed: the daemon's user, root, [control] allow_users "
+                                    "and allow_groups)"))
+        sock.close()
+        now = time.monotonic()
+        if now - self._refusal_logged >= REFUSAL_LOG_S:
+            more = f" ({self._refused_unlogged} more refused since the last line)" \
+                if self._refused_unlogged else ""
+            log.warning("control socket: refused user %s (uid %d, gid %d, pid %d): not the "
+                        "daemon's user, not root, not in [control] allow_users / allow_groups%s",
+                        name, uid, gid, pid, more)
+            self._refusal_logged = now
+            self._refused_unlogged = 0
+        else:
+            self._refused_unlogged += 1
+        return False
+
+    def _allowed(self, uid: int, gid: int) -> bool:
+        if uid in self.allow_users or gid in self.allow_groups:
+            return True
+        if not self.allow_groups:
+            return False
+        try:
+            groups = os.getgrouplist(pwd.getpwuid(uid).pw_name, gid)
+        except (KeyError, OSError):
+            return False
+        return any(g in self.allow_groups for g in groups)
 
     def _reap(self) -> None:
         """Read what the clients have sent so far, so that those already gone are dropped
@@ -244,6 +324,7 @@ class ControlServer:
     def _drop(self, conn: _Conn, why: str) -> None:
         if self._conns.pop(conn.n, None) is None:
             return
+        self._backlog.discard(conn.n)
         if conn.inbuf and not conn.discarding:
             log.info("client %d: %s with %d bytes of an unfinished line (dropped)", conn.n, why,
                      len(conn.inbuf))
@@ -253,6 +334,8 @@ class ControlServer:
         conn.sock.close()
 
     def _on_readable(self, conn: _Conn) -> None:
+        if conn.held:
+            return
         try:
             data = conn.sock.recv(65536)
         except (BlockingIOError, InterruptedError):
@@ -263,37 +346,51 @@ class ControlServer:
         if not data:
             self._drop(conn, "disconnected")
             return
-        start = 0
+        conn.inbuf += data
+        self._handle_lines(conn)
+
+    def _handle_lines(self, conn: _Conn) -> None:
+        """Up to LINES_PER_ROUND complete lines of ``conn``; lines left over put it in the
+        backlog (its socket is not read until they are handled)."""
+        buf = conn.inbuf
+        handled = 0
         while conn.n in self._conns:
-            nl = data.find(b"\n", start)
-            if nl < 0:
-                break
-            chunk = data[start:nl]
-            start = nl + 1
+            nl = buf.find(b"\n")
             if conn.discarding:
+                if nl < 0:
+                    buf.clear()
+                    break
+                del buf[:nl + 1]
                 conn.discarding = False      # the oversized line ends here; already answered
                 continue
-            if len(conn.inbuf) + len(chunk) > self.max_line:
-                conn.inbuf.clear()
+            if nl < 0:
+                if len(buf) > self.max_line:
+                    buf.clear()
+                    conn.discarding = True
+                    self._reply_error(conn, None, P.E_TOO_LONG,
+                                      f"request line longer than {self.max_line} bytes "
+                                      "(ignored up to its newline)")
+                break
+            if handled >= LINES_PER_ROUND:
+                break
+            line = bytes(buf[:nl])
+            del buf[:nl + 1]
+            handled += 1
+            if nl > self.max_line:
                 self._reply_error(conn, None, P.E_TOO_LONG,
                                   f"request line longer than {self.max_line} bytes")
                 continue
-            conn.inbuf += chunk
-            line = bytes(conn.inbuf)
-            conn.inbuf.clear()
             self._handle_line(conn, line)
-        rest = data[start:]
-        if rest and conn.n in self._conns:
-            if conn.discarding:
-                return
-            if len(conn.inbuf) + len(rest) > self.max_line:
-                conn.inbuf.clear()
-                conn.discarding = True
-                self._reply_error(conn, None, P.E_TOO_LONG,
-                                  f"request line longer than {self.max_line} bytes "
-                                  "(ignored up to its newline)")
+        if conn.n not in self._conns:
+            return
+        held = not conn.discarding and buf.find(b"\n") >= 0
+        if held != conn.held:
+            conn.held = held
+            if held:
+                self._backlog.add(conn.n)
             else:
-                conn.inbuf += rest
+                self._backlog.discard(conn.n)
+            self._set_events(conn)
 
     # ---- requests --------------------------------------------------------------------------
     def _handle_line(self, conn: _Conn, line: bytes) -> None:
@@ -385,7 +482,15 @@ class ControlServer:
                 self._drop(conn, "gone while we wrote")
                 return
             del conn.outbuf[:n]
-        want = selectors.EVENT_READ | (selectors.EVENT_WRITE if conn.outbuf else 0)
+        self._set_events(conn)
+
+    def _set_events(self, conn: _Conn) -> None:
+        """Read unless its lines are held back; write while output is pending. (A held
+        client with nothing to write stays registered for writing: the selector wants a
+        non-empty mask, and its backlog is handled every round anyway.)"""
+        assert self._sel is not None
+        want = (0 if conn.held else selectors.EVENT_READ) | \
+            (selectors.EVENT_WRITE if conn.outbuf or conn.held else 0)
         with contextlib.suppress(KeyError, ValueError):
             if self._sel.get_key(conn.sock).events != want:
                 self._sel.modify(conn.sock, want, conn)
@@ -406,6 +511,13 @@ class ControlServer:
                     sub.dropped = 0
                 else:
                     sub.dropped += len(samples)
+
+
+def _user_name(uid: int) -> str:
+    try:
+        return pwd.getpwuid(uid).pw_name
+    except KeyError:
+        return str(uid)
 
 
 def main(argv: list[str] | None = None) -> int:
