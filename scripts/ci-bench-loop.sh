@@ -4,6 +4,9 @@
 #   servo-rt bench daemon  the real daemon while a client streams waypoints and polls
 #                          status, GIL hog off and on, beside the bare loop and cyclictest
 #                          (root: private netns)
+#   servo-rt soak          random moves, requests and injected faults, checked after each
+#                          (SERVO_RT_CI_SOAK_S, default 600 s; report out/soak/soak.json;
+#                          root: private netns); a failed check makes the status non-zero
 # Seconds: SERVO_RT_CI_BENCH_S (default 5 per scenario / of streaming). JSON and PNG go to
 # out/bench/ (BENCH_RESULTS). The figures are reported, never asserted: the exit status is
 # non-zero only if a benchmark could not run at all.
@@ -22,6 +25,16 @@ echo "== servo-rt bench daemon (${S} s streaming) =="
 if [ "$(id -u)" = 0 ]; then
     $PY -m servo_rt.cli.main bench daemon --duration "$S" --idle 2 -q \
         --json "$OUT/daemon-jitter.json" --plot "$OUT/daemon-jitter.png" || rc=1
+else
+    echo "skipped: needs root for a private network namespace (udp_multicast)"
+fi
+echo
+# issue 13: the soak, 10 minutes (1.2 million cycles at 2 kHz); its checks decide the status
+SOAK_S=${SERVO_RT_CI_SOAK_S:-600}
+echo "== servo-rt soak (${SOAK_S} s: random moves, requests and faults) =="
+if [ "$(id -u)" = 0 ]; then
+    $PY -m servo_rt.cli.main soak --duration "$SOAK_S" --out "${SERVO_RT_CI_SOAK_OUT:-out/soak}" \
+        --progress 30 || rc=1
 else
     echo "skipped: needs root for a private network namespace (udp_multicast)"
 fi

@@ -35,10 +35,12 @@ from servo_rt.daemon.client import ControlClient, ControlError
 from servo_rt.daemon.protocol import Limits
 from servo_rt.daemon.state import timing_fault
 from servo_rt.demo.session import DemoFailure, DemoSession, data_file
+from servo_rt.errors import ServoRtError
 from servo_rt.soak import faults as FK
 from servo_rt.soak.plan import BadRequest, MoveBox, bad_requests, random_move
 
 CHANNEL = "239.74.163.2"        # python-can's IPv4 group (servo_rt.demo.bus.UDP_GROUP)
+RESET_ATTEMPTS = 3              # fault-reset + enable tried this often before a restart
 FAULT_STATE = 4                 # servo_rt.daemon.recorder STATE_CODES[State.FAULT]
 WRITTEN = re.compile(r"telemetry written to (\S+): (\d+) rows, (\d+) loop ticks")
 
@@ -205,7 +207,10 @@ class Soak:
             self.fail(f"segment {seg.n}: the daemon did not report its recording")
         else:
             seg.rows, seg.ticks = int(m.group(2)), int(m.group(3))
-            self._check_recording(s, seg)
+            try:
+                self._check_recording(s, seg)
+            except (OSError, ValueError, ServoRtError) as exc:
+                self.fail(f"segment {seg.n}: recording {s.record} unreadable: {exc}")
         if not self.o.keep:
             for p in (s.record, s.drive_log):
                 p.unlink(missing_ok=True)
@@ -314,12 +319,25 @@ class Soak:
         """fault-reset + enable; a restart where that does not bring the drive back."""
         how = "fault-reset + enable"
         try:
-            self._c().fault_reset()
-            time.sleep(0.05)
-            self._c().enable()
-            st = self.status()
-            if st["state"] != "ENABLED":
-                raise ControlError("state", f"state {st['state']} after enable")
+            for attempt in range(1, RESET_ATTEMPTS + 1):
+                self._c().fault_reset()
+                time.sleep(0.1)
+                st = self.status()
+                if st["state"] == "FAULT":
+                    # e.g. the drive's own SYNC watchdog, latched when a stopped drive process
+                    # runs again, arrives after the first reset: reset again, as an operator
+                    fault = st.get("fault") or {}
+                    if f is not None:
+                        f.notes.append(f"reset {attempt}: FAULT again: {fault.get('reason')}: "
+                                       f"{fault.get('detail')}")
+                    continue
+                self._c().enable()
+                st = self.status()
+                if st["state"] == "ENABLED":
+                    break
+            else:
+                raise ControlError("state", f"state {st['state']} after {RESET_ATTEMPTS} "
+                                            "fault resets")
         except ControlError as exc:
             if f is not None:
                 f.notes.append(f"fault-reset + enable: {exc.message}")
@@ -456,9 +474,13 @@ class Soak:
                     kind = str(self.rng.choice(self.o.kinds))
                     next_fault = time.monotonic() + float(
                         self.rng.exponential(self.o.fault_every_s))
-                if self.rng.random() < 0.3:
-                    self.send_good()
-                self.move(kind)
+                try:
+                    if self.rng.random() < 0.3:
+                        self.send_good()
+                    self.move(kind)
+                except ControlError as exc:     # no reply (timeout, daemon gone): restart
+                    self.fail(f"control socket: {exc.message}")
+                    self.restart(f"the daemon did not answer: {exc.message}")
                 if time.monotonic() >= next_progress:
                     next_progress = time.monotonic() + self.o.progress_s
                     self.progress(self.progress_line(time.monotonic() - t0))
