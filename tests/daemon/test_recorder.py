@@ -104,3 +104,26 @@ def test_a_file_that_is_not_a_journal_is_refused(tmp_path: Path) -> None:
     bad.write_bytes(os.urandom(64))
     with pytest.raises(InputError, match="not a servo-rt recording journal"):
         load(bad)
+
+
+def test_rows_before_the_latch_keep_the_state_they_ran_in(tmp_path: Path) -> None:
+    """The mainline reads samples, then the status: cycles that ran before C latched a
+    fault can be read after the daemon's state became FAULT. They ran with torque in the
+    state before (MOVING); FAULT starts at the cycle whose mode is the latched fault, and
+    stays FAULT through the cycles C ran before it applied the fault reset."""
+    from servo_rt.daemon.recorder import FAULT_MODE, STATE_CODES
+
+    path = tmp_path / "run.npz"
+    rec = Recorder(path)
+    a = _samples(0, 100)
+    rec.push_samples(a, a["index"] * 0.0005, State.MOVING)
+    b = _samples(100, 50)
+    b["mode"][20:] = FAULT_MODE                      # C latched the fault at tick 120
+    rec.push_samples(b, b["index"] * 0.0005, State.FAULT)
+    c = _samples(150, 30)
+    c["mode"][:5] = FAULT_MODE                       # ... until the reset reached C
+    rec.push_samples(c, c["index"] * 0.0005, State.FAULT)   # read before the state changed
+    rec.save()
+    st = load(path)["state"]
+    moving, fault = STATE_CODES[State.MOVING], STATE_CODES[State.FAULT]
+    assert np.all(st[:120] == moving) and np.all(st[120:] == fault)

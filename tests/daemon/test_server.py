@@ -190,7 +190,7 @@ def test_too_many_clients(served):
     held = [ControlClient(srv.path) for _ in range(4)]
     try:
         for c in held:
-            c.ping()
+            c.subscribe(decimation=1000)      # subscribers are never evicted as idle
         (r,) = raw(srv.path, b"")
         assert r["error"]["code"] == "busy" and "too many clients" in r["error"]["message"]
     finally:

@@ -286,3 +286,44 @@ def test_config_allow_list_errors_name_the_key(tmp_path: Path, line: str, where:
         load_config(_cfg(tmp_path, line))
     msg = str(e.value)
     assert where in msg and text in msg and "\n" not in msg, msg
+
+
+def test_when_full_the_longest_idle_client_makes_room() -> None:
+    """Every slot held by clients that asked once and then sat idle: a new client evicts the
+    one idle longest (which gets a 'busy' line), not the other way round."""
+    import shutil
+    import time
+
+    from servo_rt.daemon.server import IDLE_EVICT_S
+
+    d = Path(tempfile.mkdtemp(prefix="srt-", dir="/tmp"))
+    srv = serve(d / "ctl.sock", max_clients=3)
+    held = []
+    try:
+        for i in range(3):
+            c = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+            c.settimeout(10)
+            c.connect(str(d / "ctl.sock"))
+            c.sendall(b'{"id": %d, "cmd": "ping"}\n' % i)
+            f = c.makefile("rb")
+            assert json.loads(f.readline())["ok"]
+            held.append((c, f))
+            time.sleep(0.01)
+        time.sleep(IDLE_EVICT_S * 1.5)
+        with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as b:
+            b.settimeout(10)
+            b.connect(str(d / "ctl.sock"))
+            b.sendall(PING)
+            new = json.loads(b.makefile("rb").readline())
+        first = json.loads(held[0][1].readline())
+        assert held[0][1].readline() == b""       # closed after its line
+        held[1][0].sendall(b'{"id": 11, "cmd": "ping"}\n')
+        second = json.loads(held[1][1].readline())
+    finally:
+        for c, _ in held:
+            c.close()
+        srv.stop()
+        shutil.rmtree(d, ignore_errors=True)
+    assert new["ok"] and new["id"] == 1
+    assert first["error"]["code"] == P.E_BUSY and "idle" in first["error"]["message"]
+    assert second["ok"] and second["id"] == 11

@@ -58,6 +58,7 @@ class Recorder:
         self.blocks: list[np.ndarray] = [np.empty(BLOCK, DTYPE)]
         self.n = 0  # rows in the last block
         self.rows = 0           # rows written to the journal
+        self._last_state = STATE_CODES[State.IDLE]   # state code of the last row pushed
         self.journal = journal_path(path)
         self._fh = open(self.journal, "wb")  # noqa: SIM115 - closed by save()
         header = {"format": MAGIC, "dtype": DTYPE.descr, "units": UNITS,
@@ -107,7 +108,15 @@ class Recorder:
                              ("link_q", "link_q"), ("status", "tick_status"),
                              ("fresh", "fresh")):
                 b[dst] = part[src]
-            b["state"] = np.where(part["mode"] == FAULT_MODE, STATE_CODES[State.FAULT], code)
+            fault = part["mode"] == FAULT_MODE
+            if state is State.FAULT:
+                # rows of cycles before C latched the fault, read after the daemon's state
+                # became FAULT: they still ran (torque on) in the state before
+                b["state"] = np.where(fault, code, self._last_state)
+            else:
+                b["state"] = np.where(fault, STATE_CODES[State.FAULT], code)
+            if m:
+                self._last_state = int(b["state"][-1])
             b["latency_us"] = part["latency_ns"] * 1e-3
             self.n += m
             s, t = s[m:], t[m:]

@@ -15,6 +15,9 @@
   root, and the users and groups of ``[control] allow_users`` / ``allow_groups`` may connect;
   anyone else gets one ``permission`` error line, is closed, and is logged (at most a line a
   second, with the count of the others).
+* When all ``max_clients`` slots are taken, the client idle longest (at least
+  ``IDLE_EVICT_S``, no subscription) is closed with a ``busy`` line to make room; otherwise the
+  new one gets ``busy``.
 * At most ``LINES_PER_ROUND`` lines of one client are handled before the others get their
   turn (a client pipelining thousands of requests does not starve the rest); meanwhile its
   socket is not read (the kernel's buffer holds it back).
@@ -48,7 +51,9 @@ log = logging.getLogger("servo_rt.daemon.server")
 _LISTEN = object()
 _WAKE = object()
 LINES_PER_ROUND = 32          # lines of one client handled before the next client's turn
-BACKLOG = 128                 # listen() backlog: a burst of connects is queued, not refused
+BACKLOG = 128                 # listen() backlog; beyond it the kernel refuses at once (EAGAIN)
+IDLE_EVICT_S = 0.2            # s: when full, a client idle this long makes room for a new one
+STALL_EVICT_S = 1.0           # s: ... as does one whose replies have not moved for this long
 REFUSAL_LOG_S = 1.0           # s, at most one log line per this for refused peers
 
 
@@ -68,6 +73,8 @@ class _Conn:
     outbuf: bytearray = field(default_factory=bytearray)
     discarding: bool = False        # inside an oversized line: drop until its newline
     held: bool = False              # lines left over from its round: not read meanwhile
+    active: float = 0.0             # time.monotonic() of its last request
+    drained: float = 0.0            # time.monotonic() its output last moved (or was empty)
     sub: _Subscription | None = None
     requests: int = 0
 
@@ -242,13 +249,16 @@ class ControlServer:
             if len(self._conns) >= self.max_clients:
                 self._reap()
             if len(self._conns) >= self.max_clients:
+                self._evict_idle()
+            if len(self._conns) >= self.max_clients:
                 with contextlib.suppress(OSError):
                     sock.send(P.error_reply(None, P.E_BUSY,
                                             f"too many clients (max {self.max_clients})"))
                 sock.close()
                 continue
             self._counter += 1
-            conn = _Conn(sock, self._counter)
+            now = time.monotonic()
+            conn = _Conn(sock, self._counter, active=now, drained=now)
             self._conns[conn.n] = conn
             self._sel.register(sock, selectors.EVENT_READ, conn)
 
@@ -301,6 +311,29 @@ class ControlServer:
         except (KeyError, OSError):
             return False
         return any(g in self.allow_groups for g in groups)
+
+    def _evict_idle(self) -> None:
+        """All slots taken: a client that does not read its replies (none of them moved for
+        STALL_EVICT_S), else the one idle longest (at least IDLE_EVICT_S, nothing pending)
+        is closed with a 'busy' line, so that a flood of connections that stay open cannot
+        lock every other client out. Subscribers are kept."""
+        now = time.monotonic()
+        conns = [c for c in self._conns.values() if c.sub is None]
+        stalled = [c for c in conns if c.outbuf and now - c.drained >= STALL_EVICT_S]
+        idle = [c for c in conns if not c.held and not c.inbuf and not c.outbuf
+                and now - c.active >= IDLE_EVICT_S]
+        if stalled:
+            c = min(stalled, key=lambda x: x.drained)
+            why = f"not reading its replies for {now - c.drained:.1f} s"
+        elif idle:
+            c = min(idle, key=lambda x: x.active)
+            why = f"idle for {now - c.active:.1f} s"
+        else:
+            return
+        with contextlib.suppress(OSError):
+            c.sock.send(P.error_reply(None, P.E_BUSY, f"closed to make room for a new client "
+                                      f"(max {self.max_clients}): {why}"))
+        self._drop(c, f"evicted for a new client: {why}")
 
     def _reap(self) -> None:
         """Read what the clients have sent so far, so that those already gone are dropped
@@ -398,6 +431,7 @@ class ControlServer:
         if not line.strip():
             return
         conn.requests += 1
+        conn.active = time.monotonic()
         req_id: Any = None
         try:
             doc = P.decode_line(line)
@@ -462,6 +496,8 @@ class ControlServer:
             return False
         if droppable and len(conn.outbuf) + len(data) > self.max_out // 2:
             return False
+        if not conn.outbuf:
+            conn.drained = time.monotonic()
         conn.outbuf += data
         if len(conn.outbuf) > self.max_out:
             self._drop(conn, f"not reading its replies ({len(conn.outbuf)} bytes pending)")
@@ -482,6 +518,8 @@ class ControlServer:
                 self._drop(conn, "gone while we wrote")
                 return
             del conn.outbuf[:n]
+            if n:
+                conn.drained = time.monotonic()
         self._set_events(conn)
 
     def _set_events(self, conn: _Conn) -> None:

@@ -331,7 +331,12 @@ class Soak:
                         f.notes.append(f"reset {attempt}: FAULT again: {fault.get('reason')}: "
                                        f"{fault.get('detail')}")
                     continue
-                self._c().enable()
+                try:
+                    self._c().enable()
+                except ControlError as exc:      # faulted again between reset and enable
+                    if f is not None:
+                        f.notes.append(f"enable {attempt}: {exc.message}")
+                    continue
                 st = self.status()
                 if st["state"] == "ENABLED":
                     break
