@@ -249,7 +249,9 @@ def _flood(path: Path, stop: threading.Event, counts: dict[str, int],
     slow: list[socket.socket] = []
     while not stop.is_set():
         burst = []
-        for _ in range(FLOOD_CONNS if not stop.is_set() else 0):
+        for _ in range(FLOOD_CONNS):
+            if stop.is_set():
+                break
             s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
             s.settimeout(5.0)
             try:
@@ -345,7 +347,7 @@ def _window(rec: dict[str, np.ndarray], k0: int, k1: int) -> dict[str, int]:
 
 def test_control_socket_floods_leave_the_servo_thread_and_the_move_alone(
         tmp_path: Path) -> None:
-    q_t, T = 150.0, 3 * WINDOW_S + 2.0
+    q_t, T = 150.0, 4 * WINDOW_S + 2.0
     over = {"axes": {"heartbeat_timeout_s": 1.0, "sync_timeout_s": 1.0}}
 
     def scenario(attempt: int) -> dict[str, Any]:
@@ -370,7 +372,10 @@ def test_control_socket_floods_leave_the_servo_thread_and_the_move_alone(
                         stop.set()
                         for th in flooders:
                             th.join(60)
-                        marks[-1] = int(_status(r)["loop"]["ticks"])   # the flood's real end
+                        st = _status(r)                   # the flood's real end
+                        marks[-1] = int(st["loop"]["ticks"])
+                        _at(r, st["t"] + WINDOW_S + 0.05)   # the window after it
+                        break
             finally:
                 stop.set()
             final = r.wait_state(("ENABLED",), 120.0)
@@ -381,17 +386,19 @@ def test_control_socket_floods_leave_the_servo_thread_and_the_move_alone(
     res, notes = retry_stalls(scenario)
     rec, m, counts = res["rec"], res["marks"], res["counts"]
     before, flood = _window(rec, m[0], m[1]), _window(rec, m[1], m[2])
-    after = _window(rec, m[2], m[2] + (m[2] - m[1]))     # as long as the flood
+    after = _window(rec, m[2], m[2] + (m[1] - m[0]))
     print(f"\n{'; '.join(notes) or 'no retries'}")
     print(f"flood replies: {counts}")
     for name, w in (("before", before), ("flood", flood), ("after", after)):
         print(f"  {name:>6}: {w}")
-    assert counts.get("busy", 0) > FLOOD_CONNS, "the flood never exceeded max_clients"
+    # beyond max_clients: 'busy' from the server; beyond the listen backlog: EAGAIN
+    assert counts.get("busy", 0) > 0 and \
+        counts.get("busy", 0) + counts["connect_errors"] > FLOOD_CONNS, counts
     assert counts.get("ok", 0) > 0 and counts["bad_lines"] > 0
     # no worse than without the flood, per tick: the VM's own stalls (one of ~10 ms costs
     # ~20 late ticks in catch-up) hit any window, so 'worse' is beyond twice the worse
     # baseline's rate plus two such stalls
-    assert after["ticks"] >= flood["ticks"] * 0.9, "the recording ended before the after window"
+    assert after["ticks"] >= before["ticks"] * 0.9, "the recording ended before the window"
     for key in ("late", "stale", "skipped"):
         rate = max(before[key] / before["ticks"], after[key] / after["ticks"])
         assert flood[key] <= 2 * rate * flood["ticks"] + 40, (key, before, flood, after)
