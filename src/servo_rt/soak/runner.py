@@ -526,6 +526,9 @@ class Soak:
                 "torque_zero": sum(bool(f.torque_zero) for f in fs),
                 "recovered": sum(f.recovered for f in fs),
                 "recovered_by_restart": sum(f.recovered_by == "daemon restart" for f in fs),
+                # faults that needed more than one fault-reset (FAULT again right after it)
+                "reset_again": sum(any(n.startswith(("reset ", "enable ")) for n in f.notes)
+                                   for f in fs),
                 "ticks_to_detect_p50": float(np.median(ticks)) if ticks else None,
                 "ticks_to_detect_max": max(ticks) if ticks else None,
                 "reasons": sorted({f.reason for f in fs}),
