@@ -41,8 +41,11 @@ def test_short_soak_detects_and_recovers_every_fault(tmp_path: Path) -> None:
     ps = rep["faults"]["plant-stop"]
     if ps["injected"]:
         assert ps["reasons"] == ["feedback-lost"] and ps["ticks_to_detect_max"] >= 20
+    # nmt-reset: the drive reboots; fault-reset configures it again (no daemon restart)
     nmt = rep["faults"]["nmt-reset"]
-    assert nmt["recovered_by_restart"] == nmt["injected"]
+    assert nmt["recovered_by_restart"] == 0
+    if nmt["injected"]:
+        assert set(nmt["reasons"]) <= {"drive-rebooted", "feedback-lost", "heartbeat-lost"}
     b = rep["bad_requests"]
     assert b["sent"] > 20 and b["refused"] == b["sent"] and b["wrong"] == 0
     assert rep["moves"]["ok"] >= 5 and rep["moves"]["failed"] == 0

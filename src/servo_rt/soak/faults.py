@@ -5,8 +5,9 @@
   latch its SYNC watchdog when it runs again);
 * ``emcy``: an EMCY frame with a chosen error code sent onto the bus in the drive's name;
 * ``nmt-reset``: an NMT reset-node frame to the drive: it reboots (pre-operational, default
-  objects, no PDOs) -> feedback or heartbeat lost. The daemon does not configure a rebooted
-  drive again (issue 13, item 3 "drive reboot"): the soak recovers by restarting the daemon;
+  objects, no PDOs) -> drive-rebooted (its boot-up while operational), or feedback or
+  heartbeat lost first; fault-reset configures the rebooted drive again (SDO, PDO mapping,
+  NMT start) before it clears the fault;
 * ``bad-rpdo`` (the fault command): an RPDO of the wrong length sent to the drive, which
   answers with EMCY 0x8210 (PDO length error) -> FAULT emcy.
 
@@ -31,13 +32,14 @@ INJECTED_EMCY = 0x5000
 EXPECTED: dict[str, tuple[str, ...]] = {
     "plant-stop": ("feedback-lost", "heartbeat-lost"),
     "emcy": ("emcy",),
-    "nmt-reset": ("feedback-lost", "heartbeat-lost", "drive-fault", "emcy"),
+    "nmt-reset": ("drive-rebooted", "feedback-lost", "heartbeat-lost", "drive-fault", "emcy"),
     "bad-rpdo": ("emcy", "drive-fault"),
 }
 #: text the fault's detail must contain (the drive's or the injected EMCY code)
 DETAIL: dict[str, str] = {"emcy": f"0x{INJECTED_EMCY:04X}", "bad-rpdo": f"0x{F.EMCY_PDO_LENGTH:04X}"}
-#: kinds after which fault-reset + enable cannot bring the axis back (the daemon is restarted)
-NEEDS_RESTART = ("nmt-reset",)
+#: kinds after which fault-reset + enable cannot bring the axis back (the daemon is restarted);
+#: none since fault-reset configures a rebooted drive again
+NEEDS_RESTART: tuple[str, ...] = ()
 
 
 @dataclass
