@@ -64,6 +64,7 @@ def main() -> int:
         over = {k: dict(v) for k, v in VM_OVERRIDES.items()}
         over.pop("axes.pid")
         over["loop"]["exchange"] = "auto"          # the servo thread on the vcan socket
+        over["loop"]["mlockall"] = False           # seconds to minutes in the emulated VM
         over["axes"].update(gear_ratio=live["gear_ratio"],
                             rated_torque_nm=live["rated_torque_nm"], mode=MODE)
         over["axes.encoder"] = {"counts_per_rev": live["encoder"]["counts_per_rev"]}

@@ -21,7 +21,7 @@ import sys
 from collections.abc import Sequence
 from typing import NoReturn
 
-from servo_rt.errors import InputError
+from servo_rt.errors import InputError, ServoRtError
 
 EXIT_INPUT = 2
 EXIT_BROKEN_PIPE = 128 + 13     # 128 + SIGPIPE
@@ -57,10 +57,10 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _error(prog: str, message: object) -> int:
+def _error(prog: str, message: object, status: int = EXIT_INPUT) -> int:
     text = " ".join(str(message).split())   # one line, whatever the message holds
     print(f"{prog}: error: {text}", file=sys.stderr)
-    return EXIT_INPUT
+    return status
 
 
 def _quiet_stdout() -> None:
@@ -89,6 +89,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _error(exc.prog, exc)
     except InputError as exc:
         return _error(prog, exc)
+    except ServoRtError as exc:         # a run that failed, not bad input: status 1
+        return _error(prog, exc, 1)
     except BrokenPipeError:
         _quiet_stdout()
         return EXIT_BROKEN_PIPE

@@ -47,7 +47,7 @@ from servo_rt.daemon.servo import ServoSettings, ServoThread, fault_name
 from servo_rt.daemon.state import CommandRefused, FaultReason, State, StateMachine
 from servo_rt.daemon.telemetry import TelemetryRing
 from servo_rt.daemon.transport import BusEndpoint, bus_endpoint
-from servo_rt.errors import InputError
+from servo_rt.errors import InputError, ServoRtError
 
 log = logging.getLogger("servo_rt.daemon")
 
@@ -464,8 +464,11 @@ class Daemon:
         while not servo.running and not servo.ended and time.monotonic() < end:
             time.sleep(0.001)
         if not servo.running:
-            raise RuntimeError(f"the servo thread did not start (errno "
-                               f"{int(servo.cdata.thread_errno)})")
+            errno_ = int(servo.cdata.thread_errno)
+            why = f"errno {errno_}" if errno_ else ("not running after 60 s (locking the "
+                                                    "memory on a slow machine? [loop] "
+                                                    "mlockall = false)")
+            raise ServoRtError(f"the servo thread did not start: {why}")
         self.warnings = servo.warnings()
         for w in self.warnings:
             log.warning("real-time set-up: %s", w)
