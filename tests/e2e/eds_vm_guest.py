@@ -4,11 +4,12 @@ over real SocketCAN vcan0. The simulated drive impersonates data/eds/csp-csv-cst
 run`` boots it from that EDS in CSP (the drive closes the loops, the feed-forward as torque
 offset 0x60B2, the reference velocity as 0x60B1), enables it and moves it through
 ``servo-rt ctl``; then SIGTERM. At the VM's 10 ms period with its watchdogs
-(daemon_helpers.VM_OVERRIDES). Writes out/result.json; the files of the run in out/run/."""
+(daemon_helpers.VM_OVERRIDES) and drive-loop gains for that period. Writes out/result.json; the files of the run in out/run/."""
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import re
 import signal
 import subprocess
@@ -33,6 +34,12 @@ from daemon_helpers import (
 
 EDS = str(Path(str(files("servo_rt.data") / "eds")) / "csp-csv-cst.eds")
 MODE = "csp"
+# the drive's own loop at the VM's 10 ms period (its defaults are for 0.5 ms and would be
+# unstable here: kd / J * dt = 5.7): PD by rigid-body pole placement at 5 Hz, zeta 0.7, on
+# J = J1 + J2 of the example joint (motor side), and a velocity-loop integral for friction
+_J = 9.21e-6 + 2.56921875e-5
+_W = 2 * math.pi * 5.0
+CSP_GAINS = {"csp_kp": _J * _W**2, "csp_kd": 2 * 0.7 * _J * _W, "csp_tn": 0.3}
 
 
 def main() -> int:
@@ -48,9 +55,13 @@ def main() -> int:
             drive_log=d / "drive.csv", record=d / "run.npz", interface="socketcan",
             channel="vcan0", boot_timeout=300.0)
     try:
+        plant_toml = d / "plant.toml"
+        plant_toml.write_text(re.sub(r"(?m)^\[drive\]$", "[drive]\n" + "\n".join(
+            f"{k} = {v!r}" for k, v in CSP_GAINS.items()), PLANT_CFG.read_text(), count=1))
+        res["csp_gains"] = CSP_GAINS
         plant_out = open(d / "plant.out", "wb")  # noqa: SIM115 (closed below)
         r.plant = ns.popen([SERVO_RT, "plant", "--interface", "socketcan", "--channel", "vcan0",
-                            "--config", str(PLANT_CFG), "--eds", EDS, "--log",
+                            "--config", str(plant_toml), "--eds", EDS, "--log",
                             str(r.drive_log)], stdout=plant_out, stderr=subprocess.STDOUT)
         insp = subprocess.run([SERVO_RT, "drive", "inspect", "--eds", EDS, "--interface",
                                "socketcan", "--channel", "vcan0", "--node-id", "1",

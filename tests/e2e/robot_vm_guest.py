@@ -24,7 +24,8 @@ def main() -> int:
                          [None, None, None], lambda m: print(m, flush=True), rt_priority=0,
                          boot_timeout=400.0, period=0.01,
                          timeouts=Timeouts(heartbeat_s=10.0, sync_s=5.0, feedback_ticks=100,
-                                           following_error_rad=50.0, overrun_fault_after=0))
+                                           following_error_rad=50.0, overrun_fault_after=0),
+                         mlockall=False)     # locking the memory takes minutes in the VM
         try:
             s.start()
             runs = s.run_robot_moves()

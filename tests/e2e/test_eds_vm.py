@@ -41,7 +41,7 @@ def test_an_eds_described_drive_in_csp_over_vcan0(tmp_path: Path) -> None:
     enabled = [x for x in rows if x["state"] == "OPERATION_ENABLED"]
     err = enabled[-1]["motor_q"] - VM_MOVE[0]
     print(f"\nVM: {r.duration:.0f} s; final motor position error {err:+.3g} rad (drive log)")
-    assert abs(err) < 0.05
+    assert abs(err) < 0.2, err        # the drive's own 5 Hz loops at 10 ms (the guest)
     frames = [(cob, data) for _, cob, data in candump_frames(r.candump_lines())]
     count = Counter(cob for cob, _ in frames)
     print(f"candump: {count[0x080]} SYNC, {count[0x201]} RPDO1, {count[0x301]} RPDO2, "

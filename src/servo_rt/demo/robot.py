@@ -101,11 +101,13 @@ class RobotSession(DemoSession):
     def __init__(self, out: Path, work: Path, interface: str, channels: Sequence[str],
                  ports: Sequence[int | None], progress: Callable[[str], None], *,
                  rt_priority: int = 70, boot_timeout: float = 40.0,
-                 period: float | None = None, timeouts: Timeouts | None = None) -> None:
+                 period: float | None = None, timeouts: Timeouts | None = None,
+                 mlockall: bool = True) -> None:
         self.channels = list(channels)
         self.ports = list(ports)
         self.period_override = period
         self.timeouts = timeouts
+        self.mlockall = mlockall
         super().__init__(out, work, interface, channels[0], progress, rt_priority=rt_priority,
                          boot_timeout=boot_timeout)
         self.plant_toml, _ = shipped_paths()
@@ -120,12 +122,13 @@ class RobotSession(DemoSession):
 
         plant, shipped = shipped_paths()
         if (self.interface == "udp_multicast" and self.period_override is None
-                and self.timeouts is None and self.channels == list(GROUPS)):
+                and self.timeouts is None and self.channels == list(GROUPS) and self.mlockall):
             return shipped
         path = self.work / "robot6.toml"
         path.write_text(config_text(PlantFile.load(plant), self.period_override or PERIOD,
                                     interface=self.interface, channels=self.channels,
-                                    timeouts=self.timeouts or Timeouts()))
+                                    timeouts=self.timeouts or Timeouts(),
+                                    mlockall=self.mlockall))
         return path
 
     def drive_log_of(self, bus: int, joint: str) -> Path:

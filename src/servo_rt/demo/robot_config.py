@@ -160,7 +160,8 @@ def _axis_lines(j: RobotJoint, period: float, to: Timeouts) -> list[str]:
 
 def config_text(pf: PlantFile, period: float = PERIOD, plant_name: str = "robot6-plant.toml",
                 *, interface: str = "udp_multicast", channels: Sequence[str] = GROUPS,
-                timeouts: Timeouts = Timeouts(), socket: str = SOCKET) -> str:
+                timeouts: Timeouts = Timeouts(), socket: str = SOCKET,
+                mlockall: bool = True) -> str:
     """The daemon configuration (TOML text); bus b on ``channels[b]`` (udp_multicast: the
     port ``PORTS[b]`` too)."""
     joints = robot_joints(pf)
@@ -184,7 +185,7 @@ def config_text(pf: PlantFile, period: float = PERIOD, plant_name: str = "robot6
         f"overrun_fault_after = {to.overrun_fault_after}",
         "rt_priority = 80",
         "cpu = -1",
-        "mlockall = true",
+        f"mlockall = {'true' if mlockall else 'false'}",
         "switch_interval_s = 0.00002",
         (f"feedback_timeout_ticks = {to.feedback_ticks}     # a shared VM; 3 on a motion-control "
         "PC"),
