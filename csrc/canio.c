@@ -464,10 +464,7 @@ void srt_canio_take(srt_canio *io, uint32_t i, const srt_rx_frame *f, int64_t st
     io->fb.stamp_ns = stamp;
     *received |= 1u << i;
     ++io->stats.tpdos;
-    if (i == 0) {
-        ++io->answers;
-        ++io->taken;
-    }
+    if (i == 0) ++io->answers;
 }
 
 int srt_canio_owed(const srt_canio *io)
@@ -559,12 +556,7 @@ void srt_canio_step(srt_canio *io, srt_axis *ax, srt_tick_out *tick, double t, i
     int32_t guard = SRT_CAN_GUARD_NONE;
     int stale = 0;
     if (io->answers > io->syncs) io->answers = io->syncs;      /* a drive that answers twice */
-    const int32_t taken = io->taken;
-    io->taken = 0;
-    if ((got & 1u) && taken > 1 && io->transport == SRT_CAN_TR_UDPMC) {
-        got &= ~1u;                       /* the position decoded last may be the older one */
-        ++io->stats.reordered;
-    } else if ((got & 1u) && io->answers < io->syncs) {
+    if ((got & 1u) && io->answers < io->syncs) {
         /* an answer came, but not the one to the last SYNC (yet) */
         if (++io->lag_runs >= 2) {
             io->answers = io->syncs;                            /* the owed one was lost */

@@ -133,7 +133,6 @@ typedef struct srt_can_stats {
     uint64_t own;           /* own RPDO1/SYNC frames looped back to us (UDPMC), dropped */
     uint64_t stale;         /* ticks run on a stale measurement (the PID held) */
     uint64_t resyncs;       /* answers given up as lost (see srt_canio.answers) */
-    uint64_t reordered;     /* udp_multicast cycles with 2+ TPDO1: which is newest is unknown */
 } srt_can_stats;
 
 typedef struct srt_canio {
@@ -179,13 +178,11 @@ typedef struct srt_canio {
      * measurement is fresh when every SYNC sent so far has had its TPDO1 (answers == syncs):
      * an answer to an older SYNC that comes late (after a stall, in a catch-up burst) is
      * not taken for the answer to the last one. When answers keep arriving but one stays
-     * missing for 2 cycles, it was lost: it is given up (answers = syncs, stats.resyncs).
-     * UDP can deliver a late answer after a newer one: on udp_multicast a cycle that takes
-     * two or more TPDO1 does not know which it decoded last, and is not fresh. */
+     * missing for 2 cycles, it was lost: it is given up (answers = syncs, stats.resyncs). */
     uint64_t syncs;             /* SYNCs sent on the axis' bus (by whoever sends them) */
     uint64_t answers;           /* TPDO1 frames received */
     int32_t lag_runs;           /* cycles in a row with answers but one still owed */
-    int32_t taken;              /* TPDO1 frames taken since the last step */
+    int32_t _pad2;
     srt_can_feedback fb;
     srt_can_stats stats;
     uint32_t n_other;           /* frames in `other` from the last cycle */

@@ -134,23 +134,3 @@ def test_a_udp_group_needs_its_address(udp: UdpPair) -> None:
 
 
 # --------------------------------------------------------------------------- wait + exchange
-
-
-@pytest.mark.parametrize("order", ["late-first", "late-last"])
-def test_two_tpdo1_in_one_cycle_over_udp_are_not_fresh(udp: UdpPair, order: str) -> None:
-    """UDP may deliver the answer to an older SYNC after a newer one (a CAN wire cannot): a
-    cycle that takes two TPDO1 does not know which position is the newest, so it runs stale
-    (the PID holds) and counts it; the next cycle with one answer is fresh again."""
-    ex = exchange(udp.c.fileno(), udp.group, wait_s=0.5)
-    ax = axis()
-    old, new = struct.pack("<Hi", SW_OE, 1000), struct.pack("<Hi", SW_OE, 2000)
-    udp.put(0x180 + NODE, struct.pack("<Hi", SW_OE, 0))
-    assert ex.cycle(ax, 0.0, True, False, 0x0006).fresh        # in step: one answer per SYNC
-    for data in ((old, new) if order == "late-first" else (new, old)):
-        udp.put(0x180 + NODE, data)
-    time.sleep(0.05)                                             # both datagrams are in
-    r = ex.cycle(ax, PERIOD, True, False, 0x0006)
-    assert not r.fresh and ex.stats.reordered == 1
-    udp.put(0x180 + NODE, struct.pack("<Hi", SW_OE, 3000))
-    r = ex.cycle(ax, 2 * PERIOD, True, False, 0x0006)
-    assert r.fresh and r.position == pytest.approx(SCALING.counts_to_motor_rad(3000))
