@@ -53,4 +53,4 @@ def test_short_soak_detects_and_recovers_every_fault(tmp_path: Path) -> None:
     segs = rep["segments"]
     assert rep["cycles"] == sum(s["ticks"] for s in segs) > 40 / 0.0005 * 0.5
     assert all(s["rows"] == s["ticks"] and s["daemon_rc"] == 0 for s in segs)
-    assert len(segs) == 1 + nmt["injected"]
+    assert len(segs) == 1                     # no restart: every fault recovered by reset
