@@ -467,8 +467,10 @@ VM_OVERRIDES: dict[str, dict[str, Any]] = {
     # answer to its SYNC, so the control result does not depend on the emulated VM's
     # scheduling (with 0.5 periods, one CI run saw stale positions under load grow into a
     # saturated limit cycle of +-15 rad in the hold)
+    # mlockall off: locking the memory takes seconds to minutes in the emulated VM (the
+    # daemon gives its servo thread 60 s to start)
     "loop": {"period_s": VM_PERIOD, "overrun_fault_after": 0, "feedback_timeout_ticks": 50,
-             "tpdo_wait": 16.0, "switch_interval_s": 0.0,
+             "tpdo_wait": 16.0, "switch_interval_s": 0.0, "mlockall": False,
              # the Python exchange here; test_fastpath_vm.py runs the C one (SERVO_RT_CAN_FAST=1)
              "exchange": "python"},
     "axes": {"heartbeat_timeout_s": 3.0, "sync_timeout_s": 3.0},  # emulated VM: long stalls
