@@ -40,7 +40,7 @@ from servo_rt.demo.analysis import (
 from servo_rt.demo.moves import MoveSpec
 from servo_rt.demo.robot_config import GROUPS, PERIOD, Timeouts, config_text, shipped_paths
 from servo_rt.demo.session import DemoSession
-from servo_rt.demo.stage import ATTEMPTS, Progress, stage
+from servo_rt.demo.stage import ATTEMPTS, Progress, print_notes, stage
 from servo_rt.jsonreport import write_json
 
 #: the joint-space path, link side (rad): the out move's distance per joint
@@ -315,11 +315,7 @@ def report(out: Path, bus: str, runs: Sequence[RobotRun], res: Mapping[str, Any]
              for n, j in res["joints"].items()}
     print("  stale ticks (TPDO late) during the moves: "
           + ", ".join(f"{n} {v}" for n, v in stale.items()))
-    for r in runs:
-        for note in r.notes:
-            print(f"  note ({r.move.label}): {note}")
-    for note in retried:
-        print(f"  note: {note}; these figures are from the session that ran to the end")
+    print_notes([(r.move.label, n) for r in runs for n in r.notes], retried)
     files: dict[str, Path] = {}
     try:
         files["tip_acc_png"] = plot_joints(res, session, out / "robot-tip-acc.png")

@@ -167,11 +167,7 @@ def report(out: Path, bus: str, runs: Sequence[MoveRun], res: dict[str, Any],
     loop = session.final_status.get("loop") or {}
     if loop:
         print(_loop_line(loop))
-    for r in runs:
-        for n in r.notes:
-            print(f"  note ({r.spec.label}): {n}")
-    for n in retried:
-        print(f"  note: {n}; these figures are from the session that ran to the end")
+    print_notes([(r.spec.label, n) for r in runs for n in r.notes], retried)
     files: dict[str, Path] = {}
     try:
         files["tip_acc_png"] = plot_tip_acc(can, offline, labels, out / "demo-tip-acc.png")
@@ -216,6 +212,14 @@ def report(out: Path, bus: str, runs: Sequence[MoveRun], res: dict[str, Any],
     print(f"  logs: {session.drive_log} (drive, per SYNC), {session.record} (daemon, per "
           f"tick), {session.daemon_out}, {session.plant_out}")
     return path
+
+
+def print_notes(notes: Sequence[tuple[str, str]], retried: Sequence[str]) -> None:
+    """The report's notes: (move label, note) of each move, then the attempts cut short."""
+    for label, note in notes:
+        print(f"  note ({label}): {note}")
+    for note in retried:
+        print(f"  note: {note}; these figures are from the session that ran to the end")
 
 
 def run_stage(out: Path, interface: str, channel: str, bus: str, *, rt_priority: int = 70,
