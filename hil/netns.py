@@ -303,7 +303,22 @@ class NetNamespace:
         proc = subprocess.Popen(cmd, env=env, pass_fds=pass_fds, **kwargs)
         with self._lock:
             self._procs.append(proc)
+        self._wait_entered(proc)
         return proc
+
+    def _wait_entered(self, proc: subprocess.Popen[Any], bound: float = 60.0) -> None:
+        """Return once ``proc`` is inside the namespace (nsenter has run setns) or has exited.
+
+        Until then it is in the caller's namespace, where the holder's sweep cannot see it: an
+        owner killed in that window would leave it running outside any namespace."""
+        deadline = time.monotonic() + bound
+        while proc.poll() is None and time.monotonic() < deadline:
+            try:
+                if os.stat(f"/proc/{proc.pid}/ns/net").st_ino == self.inode:
+                    return
+            except OSError:
+                return      # gone (reaped by someone else)
+            time.sleep(0.001)
 
     def run(
         self, argv: Sequence[str], *, timeout: float | None = None, check: bool = False,
