@@ -432,7 +432,9 @@ def check_vm_daemon_run(r: Any, out: Path, output: str) -> tuple[dict[str, Any],
     rad motor side: the mean over the last VM_SETTLE_ROWS enabled drive steps of the position
     minus the target. Not the last step's: at this period and these gains the arm hunts
     around the target in a friction limit cycle of a few hundredths of a rad (one run:
-    -0.057 .. +0.019 rad over the last second, mean -0.022), so one sample of it says little)."""
+    -0.057 .. +0.019 rad over the last second, mean -0.022), so one sample of it says little).
+    Asserted here: the arm is at rest over that second (peak to peak <= VM_POS_TOL_RAD; the
+    torque-saturated limit cycle these gains can fall into swings by tens of rad)."""
     from servo_rt.drive.process import read_step_log
 
     res_file = out / "result.json"
@@ -450,6 +452,7 @@ def check_vm_daemon_run(r: Any, out: Path, output: str) -> tuple[dict[str, Any],
     enabled = [i for i, x in enumerate(rows) if x["state"] == "OPERATION_ENABLED"]
     assert enabled and rows[-1]["state"] != "OPERATION_ENABLED"      # disabled at the end
     last = [rows[i]["motor_q"] for i in enabled[-VM_SETTLE_ROWS:]]
+    assert np.ptp(last) <= VM_POS_TOL_RAD, (min(last), max(last))
     return res, daemon_out, rows, float(np.mean(last)) - VM_MOVE[0]
 
 
@@ -458,7 +461,15 @@ def check_vm_daemon_run(r: Any, out: Path, output: str) -> tuple[dict[str, Any],
 #: slower), wall-time watchdogs scaled up, PID gains for a 10 ms loop (the example's 20 Hz
 #: gains of the 0.5 ms loop are unstable at 10 ms with one period of delay: rigid-body pole
 #: placement at 5 Hz, zeta 0.7, on J = J1 + J2 = 3.49e-5 kg*m^2, ki = kp * w / 10).
+#: These 5 Hz gains are not linearly stable on the two-mass model either (servo_rt.tune.design:
+#: a closed-loop pole at radius 1.025); the Coulomb friction damps small motion, so an
+#: undisturbed move settles, and a large disturbance can start a torque-saturated limit cycle.
+#: The rule of `servo-rt tune` at 10 ms (1.44 Hz, PM 46 deg) is stable but leaves the arm
+#: stuck about 2 rad short 4 s after the move (the friction against a weak integral; closed-loop
+#: simulation at 10 ms, docs/faults.md). So: the 5 Hz gains, and a band for "settled on the
+#: target" that a working loop meets and a broken one (not moving, limit cycle) does not.
 VM_PERIOD = 0.01
+VM_POS_TOL_RAD = 0.5           # rad motor side (1.25 % of the move): mean and peak to peak
 _J = 9.21e-6 + 2.56921875e-5
 _W = 2 * math.pi * 5.0
 VM_OVERRIDES: dict[str, dict[str, Any]] = {
@@ -473,7 +484,8 @@ VM_OVERRIDES: dict[str, dict[str, Any]] = {
              "tpdo_wait": 16.0, "switch_interval_s": 0.0, "mlockall": False,
              # the Python exchange here; test_fastpath_vm.py runs the C one (SERVO_RT_CAN_FAST=1)
              "exchange": "python"},
-    "axes": {"heartbeat_timeout_s": 3.0, "sync_timeout_s": 3.0},  # emulated VM: long stalls
+    # emulated VM: long stalls (one run on a loaded host: no heartbeat for 3 s)
+    "axes": {"heartbeat_timeout_s": 10.0, "sync_timeout_s": 5.0},
     "axes.pid": {"kp": _J * _W**2, "ki": _J * _W**3 / 10, "kd": 2 * 0.7 * _J * _W,
                  "d_tau": VM_PERIOD},
     "axes.limits": {"following_error_rad": 30.0, "torque_saturation_s": 2.0},

@@ -19,7 +19,13 @@ from pathlib import Path
 import pytest
 from vm import vm_available
 
-from .daemon_helpers import RAD_PER_COUNT, candump_frames, check_vm_daemon_run, run_guest_in_vm
+from .daemon_helpers import (
+    RAD_PER_COUNT,
+    VM_POS_TOL_RAD,
+    candump_frames,
+    check_vm_daemon_run,
+    run_guest_in_vm,
+)
 
 REPO = Path(__file__).resolve().parents[2]
 GUEST = Path(__file__).with_name("daemon_helpers.py")
@@ -29,7 +35,6 @@ VM_TIMEOUT = 600.0          # s: boot + run + teardown, a bound only
 # Settled position at a 10 ms period: the offline simulator of the same loop (5 Hz PID, one
 # period of delay, per mille torque steps) is within ~500 counts 1 s after the move and still
 # converging on the integral: 0.05 rad motor side (= 520 counts, 6e-4 rad at the link).
-POS_TOL_RAD = 0.05
 
 _ok, _why = vm_available()
 
@@ -45,7 +50,7 @@ def test_daemon_ctl_move_over_vcan0_in_one_vm(tmp_path: Path) -> None:
     print(f"\nVM: {r.duration:.0f} s; final position (mean of the last 1 s) {err:+.4g} rad ({err / RAD_PER_COUNT:+.0f} "
           f"counts) motor side; loop {st['loop'].get('ticks')} ticks, overruns "
           f"{st['loop'].get('overruns')}; counters {st['counters']}")
-    assert abs(err) <= POS_TOL_RAD
+    assert abs(err) <= VM_POS_TOL_RAD
 
     # candump: the cyclic exchange over vcan0
     frames = [(cob, data) for _, cob, data in candump_frames(r.candump_lines())]

@@ -21,14 +21,19 @@ from pathlib import Path
 import pytest
 from vm import vm_available
 
-from .daemon_helpers import RAD_PER_COUNT, candump_frames, check_vm_daemon_run, run_guest_in_vm
+from .daemon_helpers import (
+    RAD_PER_COUNT,
+    VM_POS_TOL_RAD,
+    candump_frames,
+    check_vm_daemon_run,
+    run_guest_in_vm,
+)
 
 REPO = Path(__file__).resolve().parents[2]
 GUEST = Path(__file__).with_name("fastpath_guest.py")
 KEEP = REPO / "out" / "hil"
 NAME = "fastpath-vm"
 VM_TIMEOUT = 900.0          # s: boot + run + teardown, a bound only
-POS_TOL_RAD = 0.05          # as test_daemon_vm.py (same loop, same quantisation)
 
 _ok, _why = vm_available()
 
@@ -46,7 +51,7 @@ def test_daemon_move_with_the_c_fast_path_over_vcan0(tmp_path: Path) -> None:
     print(f"\nVM: {r.duration:.0f} s; final position (mean of the last 1 s) {err:+.4g} rad ({err / RAD_PER_COUNT:+.0f} "
           f"counts) motor side; loop {st['loop'].get('ticks')} ticks; bus {st['bus']}; "
           f"counters {st['counters']}")
-    assert abs(err) <= POS_TOL_RAD
+    assert abs(err) <= VM_POS_TOL_RAD
 
     frames = [(cob, data) for _, cob, data in candump_frames(r.candump_lines())]
     assert log.exists()
