@@ -192,3 +192,31 @@ def test_a_typo_is_named_not_the_key_it_misses(doc):
     d = copy.deepcopy(doc)
     d["loop"]["perod_s"] = 0.001
     assert "axis.toml: loop.perod_s: unknown key; did you mean 'period_s'?" in err(d)
+
+
+def test_friction_table_reaches_the_joints_axis(doc):
+    """[axes.friction]: parsed with its defaults, refused outside cst, typos named, and the
+    C axis the servo thread ticks carries it (its torque: tests/core/test_friction.py)."""
+    from servo_rt.core import FrictionFF
+    from servo_rt.daemon.motion import joint_of
+
+    assert parse_config(doc, "axis.toml").axes[0].friction is None
+    assert joint_of(parse_config(doc, "axis.toml").axes[0], 0.0005).axis.friction == FrictionFF()
+    d = copy.deepcopy(doc)
+    d["axes"][0]["friction"] = {"tau_c": 0.02}
+    ax = parse_config(d, "axis.toml").axes[0]
+    assert (ax.friction.enabled, ax.friction.v_eps, ax.friction.b) == (True, 1.0, 0.0)
+    d["axes"][0]["friction"] = {"tau_c": 0.02, "v_eps": 0.5, "b": 1e-5, "enabled": False}
+    ax = parse_config(d, "axis.toml").axes[0]
+    want = FrictionFF(enabled=False, tau_c=0.02, v_eps=0.5, b=1e-5)
+    assert ax.friction_ff() == want == joint_of(ax, 0.0005).axis.friction
+    for table, expect in (({"tau_c": -0.1}, "axes[0].friction.tau_c: must be >= 0"),
+                          ({"tau_c": 0.02, "v_eps": 0}, "axes[0].friction.v_eps: must be > 0"),
+                          ({}, "axes[0].friction.tau_c: missing (required)"),
+                          ({"tau_c": 0.02, "tauc": 1}, "axes[0].friction.tauc: unknown key")):
+        d["axes"][0]["friction"] = table
+        assert expect in err(d)
+    d["axes"][0]["friction"] = {"tau_c": 0.02}
+    d["axes"][0]["mode"] = "csp"
+    del d["axes"][0]["pid"]
+    assert "axes[0].friction: not used in mode csp" in err(d)

@@ -210,9 +210,14 @@ def test_cli_tune_writes_report_and_updates_a_config(tmp_path: Path, capsys) -> 
     ax = doc["axes"][0]
     assert ax["feedforward"]["J1"] == pytest.approx(9.21e-6, rel=0.03)
     assert ax["pid"]["kp"] > 0 and "limits" in ax
-    from servo_rt.daemon.config import load_config  # the daemon still reads it
+    from servo_rt.daemon.config import load_config  # the daemon reads it, friction too
+    from servo_rt.daemon.motion import joint_of
 
-    load_config(axis)
+    cfg = load_config(axis)
+    fric = cfg.axes[0].friction
+    assert fric is not None and fric.enabled
+    assert fric.tau_c == pytest.approx(0.02, rel=0.05) == ax["friction"]["tau_c"]
+    assert joint_of(cfg.axes[0], cfg.loop.period_s).axis.friction == cfg.axes[0].friction_ff()
     # the sim config form: [pid], [feedforward], [friction], read back by servo-rt sim
     assert main(["tune", "--sim", str(plant), "--out", str(out), "--write", str(plant),
                  "--no-plot"]) == 0

@@ -104,6 +104,17 @@ class FeedForwardSection:
 
 
 @dataclass(frozen=True)
+class FrictionSection:
+    """Friction feed-forward (servo_rt.core.FrictionFF), axis side units: adds
+    tau_c * tanh(v / v_eps) + b * v at the reference velocity v to the feed-forward torque."""
+
+    enabled: bool = True
+    tau_c: float = 0.0                  # N*m, Coulomb friction
+    v_eps: float = 1.0                  # rad/s, smoothing velocity of the Coulomb term
+    b: float = 0.0                      # N*m*s/rad, viscous friction
+
+
+@dataclass(frozen=True)
 class LimitsSection:
     """Limits on the axis side; exceeding them is refused (waypoints) or a FAULT (running)."""
 
@@ -172,6 +183,7 @@ class AxisSection:
     pdo: PdoSection | None = None       # [axes.pdo]; None: derived from the EDS and the mode
     csv_position_gain_per_s: float = 30.0   # 1/s, CSV: target velocity = reference velocity +
                                             # this * following error (our position loop)
+    friction: FrictionSection | None = None  # [axes.friction]; None: no friction feed-forward
 
     def counts_to_rad(self, counts: float) -> float:
         """Encoder counts -> axis-side angle (rad)."""
@@ -183,6 +195,13 @@ class AxisSection:
     def rad_to_counts(self, rad: float) -> float:
         """Axis-side angle (rad) -> encoder counts (not rounded)."""
         return rad / self.counts_to_rad(1.0)
+
+    def friction_ff(self):
+        """The C core's friction feed-forward of this axis (None: [axes.friction] not given)."""
+        from servo_rt.core import FrictionFF
+
+        f = self.friction
+        return None if f is None else FrictionFF(f.enabled, f.tau_c, f.v_eps, f.b)
 
     def pid_params(self, dt: float):
         """The C core's PID parameters for this axis at control period dt (s)."""
@@ -267,6 +286,7 @@ KEYS_PDO = ("rpdo", "tpdo")
 KEYS_PDO_CHANNEL = ("objects", "cob_id", "transmission")
 KEYS_ENCODER = _keys(EncoderSection)
 KEYS_PID = _keys(PidSection)
+KEYS_FRICTION = _keys(FrictionSection)
 KEYS_FEEDFORWARD = _keys(FeedForwardSection, drop=("model",))
 KEYS_LIMITS = _keys(LimitsSection)
 KEYS_CONTROL = _keys(ControlSection)
@@ -456,6 +476,13 @@ def _pid(t: _Table) -> PidSection:
     return p
 
 
+def _friction(t: _Table) -> FrictionSection:
+    f = FrictionSection(enabled=t.boolean("enabled", True), tau_c=t.number("tau_c", ge=0.0),
+                        v_eps=t.number("v_eps", 1.0, gt=0.0), b=t.number("b", 0.0, ge=0.0))
+    t.finish()
+    return f
+
+
 _PHYSICAL = ("J1", "J2", "b1", "b2")
 _GAINS = ("a4", "a3", "a2", "a1")
 
@@ -596,6 +623,10 @@ def _axis(t: _Table) -> AxisSection:
     if mode != "cst" and pid_t is not None:
         t.fail("pid", f"not used in mode {mode} (the drive closes the loops); remove it")
     pid = _pid(pid_t) if pid_t is not None else None
+    fric_t = t.table("friction", required=False, known=KEYS_FRICTION)
+    if mode != "cst" and fric_t is not None:
+        t.fail("friction", f"not used in mode {mode} (the drive closes the loops); remove it")
+    fric = _friction(fric_t) if fric_t is not None else None
     ff = _feedforward(t.table("feedforward", required=False, known=KEYS_FEEDFORWARD))
     lim = _limits(t.table("limits", known=KEYS_LIMITS))  # type: ignore[arg-type]
     eds = t.string("eds", "")
@@ -606,7 +637,7 @@ def _axis(t: _Table) -> AxisSection:
     csv_gain = t.number("csv_position_gain_per_s", 30.0, ge=0.0, le=1e4)
     t.finish()
     return AxisSection(name, node_id, mode, side, gear, enc, pid, ff, lim, rated, hb, sync_to,
-                       bus, group, eds, sdo, pdo, csv_gain)
+                       bus, group, eds, sdo, pdo, csv_gain, fric)
 
 
 def _control(t: _Table | None) -> ControlSection:

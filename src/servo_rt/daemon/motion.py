@@ -90,7 +90,8 @@ def joint_of(cfg: AxisSection, period: float) -> Joint:
     ff = feedforward_of(cfg)
     ff_default = bool(cfg.feedforward.enabled and ff is not None)
     axis = Axis(cfg.pid_params(period), ff, ff_enabled=ff_default,
-                ref_mode="motor" if cfg.feedforward.reference == "motor" else "load")
+                ref_mode="motor" if cfg.feedforward.reference == "motor" else "load",
+                friction=cfg.friction_ff())
     lim = cfg.limits
     return Joint(cfg, axis, Limits(lim.position_min_rad, lim.position_max_rad,
                                    lim.velocity_rad_s, lim.acceleration_rad_s2,

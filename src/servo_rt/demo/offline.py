@@ -83,7 +83,8 @@ class _Session:
         self.dt = setup.period
         ff = _feedforward(ax)
         self.axis = Axis(ax.pid_params(self.dt), ff, ff_enabled=False,
-                         ref_mode="motor" if ax.feedforward.reference == "motor" else "load")
+                         ref_mode="motor" if ax.feedforward.reference == "motor" else "load",
+                         friction=ax.friction_ff())
         self.has_ff = ff is not None
         self.plant = setup.plant
         self.plant.set_state([0.0, 0.0, 0.0, 0.0], 0.0)

@@ -77,8 +77,8 @@ def _fmt(v: float) -> str:
 
 
 def toml_block(res: TuneResult, daemon: bool = True) -> str:
-    """[axes.pid], [axes.feedforward], friction (daemon: commented, it does not read it
-    yet; sim config: [pid], [feedforward], [friction])."""
+    """[axes.pid], [axes.feedforward], [axes.friction] (sim config: [pid], [feedforward],
+    [friction])."""
     p, ffv, fr = res.design.pid, res.ff_values, res.friction_ff
     pre = "axes." if daemon else ""
     m = res.design.margins
@@ -98,12 +98,7 @@ def toml_block(res: TuneResult, daemon: bool = True) -> str:
              "(absent: off)"),
             f"tau_c = {_fmt(fr.tau_c)}   # N*m", f"v_eps = {_fmt(fr.v_eps)}   # rad/s",
             f"b = {_fmt(fr.b)}   # N*m*s/rad (viscous is in b1 above)"]
-    if daemon:
-        lines.append("# the daemon does not read a friction table yet; for servo-rt sim:")
-        lines += ["# " + x for x in fric]
-    else:
-        lines += fric
-    return "\n".join(lines) + "\n"
+    return "\n".join(lines + fric) + "\n"
 
 
 def print_summary(res: TuneResult) -> str:
@@ -236,7 +231,7 @@ def _set_table(lines: list[str], table: str, values: dict[str, Any]) -> list[str
 
 def updated_config(path: Path, res: TuneResult) -> tuple[str, str]:
     """(old text, new text) of a configuration file with the tuned values: a daemon axis
-    configuration ([[axes]]: its [axes.pid] and [axes.feedforward]) or a sim/plant file
+    configuration ([[axes]]: its [axes.pid], [axes.feedforward], [axes.friction]) or a sim/plant file
     ([plant]: [pid], [feedforward], [friction])."""
     try:
         old = path.read_text()
@@ -249,6 +244,7 @@ def updated_config(path: Path, res: TuneResult) -> tuple[str, str]:
     p, ffv, fr = res.design.pid, res.ff_values, res.friction_ff
     pid = {"kp": p.kp, "ki": p.ki, "kd": p.kd, "d_tau": p.d_tau, "i_limit": p.i_limit}
     ff = {k: ffv[k] for k in ("J1", "J2", "b1", "b2", "k")}
+    fric = {"enabled": fr.enabled, "tau_c": fr.tau_c, "v_eps": fr.v_eps, "b": fr.b}
     lines = old.splitlines()
     if "axes" in doc:
         axes = doc["axes"]
@@ -261,11 +257,11 @@ def updated_config(path: Path, res: TuneResult) -> tuple[str, str]:
                              "them to write the physical model")
         lines = _set_table(lines, "axes.pid", pid)
         lines = _set_table(lines, "axes.feedforward", ff)
+        lines = _set_table(lines, "axes.friction", fric)
     elif "plant" in doc:
         lines = _set_table(lines, "pid", pid)
         lines = _set_table(lines, "feedforward", ff)
-        lines = _set_table(lines, "friction", {"enabled": fr.enabled, "tau_c": fr.tau_c,
-                                               "v_eps": fr.v_eps, "b": fr.b})
+        lines = _set_table(lines, "friction", fric)
     else:
         raise InputError(f"--write {path}: neither a daemon configuration ([[axes]]) nor a "
                          "plant/sim file ([plant])")
