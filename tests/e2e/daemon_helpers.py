@@ -62,21 +62,29 @@ def toml_value(v: Any) -> str:
 def axis_config(overrides: Mapping[str, Mapping[str, Any]], base: Path = EXAMPLE) -> str:
     """The example configuration with ``overrides[section][key] = value`` replaced in place
     (``section`` as written in the file's header, e.g. "loop", "axes.limits"). Every key must
-    already exist in that section: a typo is an error here, not a silently unused key."""
+    already exist in that section: a typo is an error here, not a silently unused key. A
+    section the file does not have at all (e.g. "axes.friction") is appended as a new table
+    (of the last [[axes]])."""
     lines = base.read_text().splitlines()
     section = ""
+    seen: set[str] = set()
     todo = {(s, k): v for s, kv in overrides.items() for k, v in kv.items()}
     for i, ln in enumerate(lines):
         head = re.match(r"^\s*\[\[?([^\]]+)\]\]?", ln)
         if head:
             section = head.group(1).strip()
+            seen.add(section)
             continue
         m = re.match(r"^(\s*)([A-Za-z0-9_]+)(\s*=\s*)(.*)$", ln)
         if m and (section, m.group(2)) in todo:
             lines[i] = f"{m.group(1)}{m.group(2)}{m.group(3)}" \
                        f"{toml_value(todo.pop((section, m.group(2))))}"
-    if todo:
-        raise KeyError(f"not in {base.name}: {sorted(todo)}")
+    missing = sorted(k for k in todo if k[0] in seen)
+    if missing:
+        raise KeyError(f"not in {base.name}: {missing}")
+    for sec in dict.fromkeys(s for s, _ in todo):
+        lines += ["", f"[{sec}]"] + [f"{k} = {toml_value(v)}" for (s, k), v in todo.items()
+                                     if s == sec]
     return "\n".join(lines) + "\n"
 
 
@@ -454,6 +462,21 @@ def check_vm_daemon_run(r: Any, out: Path, output: str) -> tuple[dict[str, Any],
     last = [rows[i]["motor_q"] for i in enabled[-VM_SETTLE_ROWS:]]
     assert np.ptp(last) <= VM_POS_TOL_RAD, (min(last), max(last))
     return res, daemon_out, rows, float(np.mean(last)) - VM_MOVE[0]
+
+
+def designed_pid(period: float) -> dict[str, float]:
+    """[axes.pid] for the example joint (plant-sim.toml: the HdArmParams defaults) at
+    ``period``: the rule of ``servo-rt tune`` (servo_rt.tune.design.design_pid: rigid-body pole
+    placement, lowered until PM >= 45 deg and GM >= 6 dB on the sampled two-mass loop with the
+    drive's one-period delay)."""
+    from servo_rt.plant import HdArmParams
+    from servo_rt.tune.config import TuneConfig
+    from servo_rt.tune.design import design_pid
+    from servo_rt.tune.model import TwoMass
+
+    cfg = TuneConfig(dt=period, f_max_hz=min(TuneConfig.f_max_hz, 0.4 / period))
+    pid = design_pid(TwoMass.from_hd_arm(HdArmParams()), cfg, delay=1).pid
+    return {"kp": pid.kp, "ki": pid.ki, "kd": pid.kd, "d_tau": pid.d_tau}
 
 
 # ------------------------------------------------------------------------------ VM guest

@@ -5,15 +5,14 @@ udp_multicast buses in one private network namespace, with ``servo-rt inject`` b
 
 The loop runs at PERIOD = 2 ms (the injector is Python: bench/test_inject_latency.py measures
 what it adds), in lockstep (tpdo_wait 0.9 periods: a TPDO that comes later than that is stale
-for this tick, which is what the injector's faults are about), with PID gains for 2 ms and one
-period of transport delay (rigid-body pole placement at 8 Hz, zeta 0.7, as the robot e2e
-test). The drive's SYNC watchdog and the heartbeat timeout are wide (1 s), so only the faults
+for this tick, which is what the injector's faults are about), with the PID of the tune rule for 2 ms
+and one period of transport delay (servo_rt.tune.design: 1.6 Hz, PM 62 deg, GM 7.8 dB) and
+the plant's friction as friction feed-forward. The drive's SYNC watchdog and the heartbeat timeout are wide (1 s), so only the faults
 the scenario injects trip the loop; feedback_timeout_ticks is the scenario's.
 """
 from __future__ import annotations
 
 import json
-import math
 import os
 import re
 import signal
@@ -25,27 +24,29 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from servo_rt.plant import HdArmParams
 from tests.e2e.daemon_helpers import (
     CHANNEL,
     PLANT_CFG,
     SERVO_RT,
     Rig,
     axis_config,
+    designed_pid,
     wait_for,
 )
 
 PERIOD = 0.002                       # s
 DAEMON_PORT, DRIVE_PORT = 43213, 43214   # tests/e2e/test_robot_netns.py uses 43113/43114
-_J = 9.21e-6 + 2.56921875e-5         # kg*m^2, J1 + J2 motor side (the example joint)
-_W = 2 * math.pi * 5.0
 MOVE = (40.0, 1.0)                   # rad motor side, s
 
 BASE: dict[str, dict[str, Any]] = {
     "loop": {"period_s": PERIOD, "tpdo_wait": 0.9, "overrun": "catch-up",
              "overrun_fault_after": 0, "feedback_timeout_ticks": 5, "switch_interval_s": 0.0},
     "axes": {"heartbeat_timeout_s": 1.0, "sync_timeout_s": 1.0},
-    "axes.pid": {"kp": _J * _W**2, "ki": _J * _W**3 / 10, "kd": 2 * 0.7 * _J * _W,
-                 "d_tau": PERIOD},
+    "axes.pid": designed_pid(PERIOD),
+    # the example plant's own Coulomb friction (HdArmParams tc_m, w_c; its viscous b_m is the
+    # feed-forward's b1): without it these low-bandwidth gains leave the arm stuck short
+    "axes.friction": {"tau_c": HdArmParams().tc_m, "v_eps": HdArmParams().w_c, "b": 0.0},
     "axes.limits": {"following_error_rad": 30.0},
 }
 

@@ -227,8 +227,8 @@ def test_tpdo_late_past_the_next_one(tmp_path: Path, fault_table: Any) -> None:
     the last TPDO1 decoded: in some cycles the PID gets the position of SYNC k as fresh,
     one or two periods old (TPDO1 carries no counter to tell). Asserted: every fresh tick
     around a late TPDO1 holds the drive's position of SYNC j-1 or, at most 2 periods older,
-    of SYNC k; no fault. Measured: how often, and the move's final error (the old positions
-    upset the PID far more than as many lost ones: docs/faults.md)."""
+    of SYNC k; no fault; the move ends within 0.5 rad of its target. Measured: how often, and
+    the final error."""
     sched = {"arm": "signal", "rule": [{"name": "late", "action": "delay", "periods": 2.5,
                                         "direction": "up", "function": "tpdo1",
                                         "every": 25, "frames": [0, 400]}]}
@@ -263,6 +263,7 @@ def test_tpdo_late_past_the_next_one(tmp_path: Path, fault_table: Any) -> None:
           f"as fresh (periods old: {sorted(ages)}); final error {err:.3g} rad")
     assert len(late) >= 10 and all(a in (1, 2) for a in ages)
     assert end["state"] == "ENABLED" and end["fault"] is None
+    assert abs(err) < 0.5, err                 # as for lost TPDO1s, 1 s after the move
     fault_table.add("TPDO1 late 2.5 periods (after a later one)", injected=len(late),
                     detected=len(late), ticks=[1] * len(late),
                     torque_zero="no fault (stale tick)",
@@ -442,6 +443,8 @@ def test_sync_counter_jump(tmp_path: Path, fault_table: Any) -> None:
         outcome, ticks = "no fault (the PID takes the jump)", []
     final = end["axes"]["joint1"]["position"] - MOVE[0]
     print(f"final error 1.5 s after the move: {final:+.3g} rad (motor side)")
+    if not ticks:
+        assert abs(final) < 0.5, final        # the PID brings it back
     fault_table.add("SYNC counter jump +10 mid-move", injected=1, detected=len(ticks),
                     ticks=ticks, torque_zero=outcome,
                     recovered="fault latched (reset not tried here)" if ticks else
@@ -502,11 +505,9 @@ def test_duplicated_reordered_corrupted_frames(tmp_path: Path, fault_table: Any)
     assert ok >= 0.8 * len(harmless), (ok, len(harmless))
     assert end["bus"]["incomplete"] >= len(bad["short"]) + len(bad["cob"])
     assert end["state"] == "ENABLED" and end["fault"] is None, end
-    # where the axis ends is not this scenario's subject: the harness's 5 Hz gains are not
-    # stable on the flexible joint at 2 ms, and a stale tick can start a torque-saturated
-    # limit cycle several rad off (docs/faults.md); reported, not asserted
     final = end["axes"]["joint1"]["position"] - MOVE[0]
     print(f"final error {final:+.3g} rad (motor side)")
+    assert abs(final) < 0.5, final
     n_bad = sum(len(v) for v in bad.values())
     stale = set(np.flatnonzero(fresh == 0))
     lost_ticks = len({k + j for v in bad.values() for k in v for j in (1, 2)} & stale)
