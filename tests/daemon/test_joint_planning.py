@@ -16,6 +16,7 @@ from __future__ import annotations
 import threading
 
 import numpy as np
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -103,3 +104,51 @@ def test_every_joint_is_its_own_plan_on_the_same_knots(stream) -> None:
                 want = np.array([w.v, w.a, w.j])
                 assert np.all(np.abs(got[1:] - want) <= 1e-6 * (1 + np.abs(want))), (i, got)
         assert np.allclose(at[-1][1:], 0.0, atol=1e-6 * (1 + abs(wps[-1].q)))  # at rest
+
+
+class _Clock:
+    """The servo thread as MotionControl sees it: its time, cycles and applied commands."""
+
+    def __init__(self, t: float) -> None:
+        self.t, self.cycles, self.cmd_gen, self.running = t, 0, 0, True
+
+    def status(self) -> _Clock:
+        return self
+
+    def post(self, kind: str, axis: int, arg_i: int, arg: float) -> int:
+        self.cmd_gen += 1
+        return self.cmd_gen
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.floats(0.0, 5.0), st.floats(0.2, 2.0))
+def test_a_move_planned_late_starts_later_not_midway(planning_s: float, T: float) -> None:
+    """Planning that outlasts the lead time (a slow machine, many joints) puts the whole move
+    off, every joint by the same shift, instead of pushing segments that began in the past
+    (the servo thread would jump to where the path is at its time: a following-error FAULT
+    over CAN in an emulated VM, a violent step on a real arm)."""
+    from servo_rt.daemon.motion import LEAD_S
+
+    mc = _motion(3)
+    clock = _Clock(10.0)
+    mc.servo = clock  # type: ignore[assignment]
+    mc.sm.enable()
+    slow_plan = mc.plan
+
+    def plan(*args, **kwargs):  # the planning takes planning_s of the servo thread's time
+        out = slow_plan(*args, **kwargs)
+        clock.t += planning_s
+        return out
+
+    mc.plan = plan  # type: ignore[method-assign]
+    joints = {f"j{i + 1}": [Waypoint(1.0 + i, T)] for i in range(3)}
+    reply = mc.move(None, [], joints=joints)
+    late = planning_s > LEAD_S * 0.5
+    expect = clock.t + LEAD_S if late else 10.0 + LEAD_S
+    assert reply["t_start"] == pytest.approx(expect, abs=1e-9)
+    assert reply["t_end"] == pytest.approx(expect + T, abs=1e-9)
+    assert mc.counters["late_plans"] == int(late)
+    for j in mc.joints:
+        t0, q_end = j.axis.queue_end
+        assert t0 == pytest.approx(expect + T, abs=1e-9) and q_end == joints[j.name][0].q
+        assert j.plan_end is None or j.plan_end[0] == pytest.approx(expect + T, abs=1e-9)

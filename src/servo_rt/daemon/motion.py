@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import logging
 import math
 import threading
 import time
@@ -41,6 +42,8 @@ from servo_rt.planner import Waypoint as PWaypoint
 
 if TYPE_CHECKING:
     from servo_rt.daemon.servo import ServoThread
+
+log = logging.getLogger("servo_rt.daemon")
 
 LEAD_S = 0.02               # a new move starts this long after the request (s)
 CHECK_BLOCK = 4096          # path samples per numpy call when a request is checked
@@ -119,7 +122,7 @@ class MotionControl:
         self.period = cfg.loop.period_s
         self._limits = {j.name: j.limits for j in self.joints}
         self.servo: ServoThread | None = None      # set by the supervisor before the start
-        self.counters = {"segments_pushed": 0, "refused": 0}
+        self.counters = {"segments_pushed": 0, "refused": 0, "late_plans": 0}
         # what the supervisor needs to tell events from stale status copies
         self.push_cycles = 0                       # status.cycles right after the last push
         self.min_gen = 0                           # status must have applied this command
@@ -226,7 +229,7 @@ class MotionControl:
                 if opts.ramp is not None:
                     opts = dataclasses.replace(opts, ramp=opts.ramp * scale)
             planned = self.plan(plan, t0, opts)
-            self._commit(planned, opts)
+            t0 += self._commit(planned, opts, t0)
             self.sm.move()
             t_end = max(p.plan_end[0] for p in planned)
             extra = {"time_scale": scale} if opts.time_scale else {}
@@ -276,6 +279,7 @@ class MotionControl:
             subset = [self.by_name[n] for n in plan]
             ahead = [j.plan_end is not None and j.plan_end[0] >= now + LEAD_S * 0.5
                      for j in subset]
+            start: float | None = None      # a move from rest: re-timed if planned late
             if all(ahead):
                 ends = {j.plan_end[0] for j in subset if j.plan_end is not None}
                 if len(ends) > 1:
@@ -290,7 +294,8 @@ class MotionControl:
                 t0 = max([now + LEAD_S] + [j.axis.queue_end[0] for j in subset])
                 planned = [self._plan(j, None, (j.axis.queue_end[1], 0.0, 0.0, 0.0), t0,
                                       plan[j.name], opts) for j in subset]
-            self._commit(planned, opts)
+                start = t0
+            self._commit(planned, opts, start)
             self.sm.append()
             return {**self.reply(), "segments": sum(len(p.table) for p in planned),
                     "pending_waypoints": max((p.planner.pending for p in planned
@@ -313,8 +318,10 @@ class MotionControl:
             axis = self.joints[0].name
         return {axis: waypoints}
 
-    def _commit(self, planned: Sequence[_Planned], opts: MoveOptions) -> None:
-        """Every joint's plan fits: the feed-forward switch, the segments, the planner states."""
+    def _commit(self, planned: Sequence[_Planned], opts: MoveOptions,
+                t0: float | None = None) -> float:
+        """Every joint's plan fits: the feed-forward switch, the segments, the planner states.
+        ``t0``: the start of a move from rest; returns the s by which it was put off."""
         for p in planned:
             j = p.joint
             ff = j.ff_default if opts.feedforward is None else (opts.feedforward and
@@ -323,6 +330,7 @@ class MotionControl:
                 self._wait_applied(self._post("feedforward", j.index, 1 if ff else 0,
                                               sync=False))
                 j.ff_on = ff
+        delay = self._retime(planned, t0) if t0 is not None else 0.0
         for p in planned:
             if len(p.table):
                 p.joint.axis.push(p.table)
@@ -330,6 +338,25 @@ class MotionControl:
             p.joint.planner = p.planner
             p.joint.plan_end = p.plan_end
         self.push_cycles = self._cycles()
+        return delay
+
+    def _retime(self, planned: Sequence[_Planned], t0: float) -> float:
+        """A move from rest planned for ``t0`` that is no longer ahead of the servo thread
+        (planning took longer than LEAD_S: a slow or loaded machine, many joints) starts
+        LEAD_S from now instead, every joint by the same shift: pushed as planned, the
+        reference would jump to where the path is at the servo thread's time."""
+        now = self._now()
+        if t0 >= now + LEAD_S * 0.5:
+            return 0.0
+        dt = now + LEAD_S - t0
+        for p in planned:
+            p.table = p.table.shifted(dt)
+            p.plan_end = (p.plan_end[0] + dt, p.plan_end[1])
+            if p.planner is not None:
+                p.planner.shift(dt)
+        self.counters["late_plans"] += 1
+        log.info("move planned late: started %.3f s after the request's start time", dt)
+        return dt
 
     def stop(self, axis: str | None) -> dict[str, Any]:
         """Every joint to rest along its path over the same time (the longest any joint's

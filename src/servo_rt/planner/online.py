@@ -75,6 +75,11 @@ class OnlinePlanner:
         """Waypoints received but not yet planned."""
         return len(self._pending)
 
+    def shift(self, dt: float) -> None:
+        """Move the planner's clock by ``dt`` s (the segments it emitted were shifted by the
+        same: SegmentTable.shifted)."""
+        self._t += float(dt)
+
     def push(self, wp: Waypoint, after: float | None = None) -> SegmentTable:
         """Add the next waypoint; returns the segments that became final (maybe none).
 
