@@ -65,3 +65,24 @@ def test_two_joints_per_bus_fit_the_period() -> None:
     assert {b.name: sum(a.bus == b.name for a in cfg.axes) for b in cfg.buses} == \
         {"can0": 2, "can1": 2, "can2": 2}
     check_buses(cfg)        # raises InputError naming the bus that does not fit
+
+
+def test_settle_time_of_a_trace() -> None:
+    """The first instant from which the link stays within SETTLE_TOL of the distance around
+    the target: 0 if it always is, inf if it still is not at the window's end (one VM run's
+    joint was 0.07 % off at its last sample: an IndexError before)."""
+    import math
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    from servo_rt.demo.robot import SETTLE_TOL, _settle_time
+
+    t = np.arange(10) * 0.1
+    tol = SETTLE_TOL * 50.0
+    def trace(err):
+        return SimpleNamespace(t=t, load=50.0 + np.asarray(err, float), target=50.0)
+    assert _settle_time(trace(np.zeros(10)), 50.0) == 0.0
+    assert _settle_time(trace([3 * tol] * 4 + [0.5 * tol] * 6), 50.0) == t[4]
+    assert _settle_time(trace([0.0] * 9 + [2 * tol]), 50.0) == math.inf
+    assert _settle_time(trace([2 * tol] * 10), 50.0) == math.inf

@@ -191,9 +191,9 @@ def _start_row(q_ref: np.ndarray, row: int, q0: float) -> int:
 
 def _settle_time(tr: Trace, distance: float) -> float:
     """s from the move start until the link (N * link angle) stays within SETTLE_TOL of the
-    distance around the target."""
+    distance around the target; inf if it is still outside at the window's last sample."""
     bad = np.flatnonzero(np.abs(tr.load - tr.target) > SETTLE_TOL * abs(distance))
-    if bad.size == len(tr.t):
+    if bad.size and bad[-1] + 1 >= len(tr.t):
         return math.inf
     return float(tr.t[bad[-1] + 1]) if bad.size else 0.0
 
