@@ -56,10 +56,11 @@ def test_daemon_move_with_the_c_fast_path_over_vcan0(tmp_path: Path) -> None:
     frames = [(cob, data) for _, cob, data in candump_frames(r.candump_lines())]
     assert log.exists()
     count = Counter(cob for cob, _ in frames)
-    # candump is a recorder in the emulated VM and drops frames under load; the bus does not
-    # (the drive steps once per SYNC it receives, and its log has one row per step)
+    # candump is a recorder in the emulated VM and drops frames under load (one CI run: 50 %
+    # of the SYNCs); the bus does not (the drive steps once per SYNC it receives, and its log
+    # has one row per step). As in test_daemon_vm.py: more than a quarter caught.
     dropped = len(rows) - count[0x080]
-    assert 0 <= dropped < len(rows) / 2, (count[0x080], len(rows))
+    assert len(rows) // 4 < count[0x080] <= len(rows), (count[0x080], len(rows))
     assert count[0x201] >= count[0x080] - 3 - dropped   # RPDO1 before every SYNC of the loop
     assert count[0x181] >= count[0x080] - 1 - dropped   # TPDO1 answers every SYNC
     counters = [d[0] for cob, d in frames if cob == 0x080]
