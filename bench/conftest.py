@@ -24,7 +24,8 @@ def report():
         out = os.environ.get("BENCH_RESULTS")
         if out:
             Path(out).mkdir(parents=True, exist_ok=True)
-            Path(out, f"{name}.json").write_text(json.dumps(
+            # a name's "/" (e.g. "frames/cycle") is not a folder
+            Path(out, f"{name.replace('/', '-')}.json").write_text(json.dumps(
                 {"rows": [{"label": r[0], "value": r[1], "unit": r[2]} for r in rows],
                  "notes": notes}, indent=2))
     return _report
