@@ -470,12 +470,10 @@ def designed_pid(period: float) -> dict[str, float]:
     placement, lowered until PM >= 45 deg and GM >= 6 dB on the sampled two-mass loop with the
     drive's one-period delay)."""
     from servo_rt.plant import HdArmParams
-    from servo_rt.tune.config import TuneConfig
-    from servo_rt.tune.design import design_pid
+    from servo_rt.tune.design import design_pid_at
     from servo_rt.tune.model import TwoMass
 
-    cfg = TuneConfig(dt=period, f_max_hz=min(TuneConfig.f_max_hz, 0.4 / period))
-    pid = design_pid(TwoMass.from_hd_arm(HdArmParams()), cfg, delay=1).pid
+    pid = design_pid_at(TwoMass.from_hd_arm(HdArmParams()), period).pid
     return {"kp": pid.kp, "ki": pid.ki, "kd": pid.kd, "d_tau": pid.d_tau}
 
 

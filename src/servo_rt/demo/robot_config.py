@@ -32,8 +32,7 @@ from servo_rt.drive.config import DriveConfig, PlantFile
 from servo_rt.drive.process import make_node_plants
 from servo_rt.errors import InputError
 from servo_rt.plant import HdArmParams
-from servo_rt.tune.config import TuneConfig
-from servo_rt.tune.design import PidDesign, design_pid
+from servo_rt.tune.design import PidDesign, design_pid_at
 from servo_rt.tune.model import TwoMass
 
 PERIOD = 0.001                                     # s: two joints per bus at 1 Mbit/s
@@ -91,9 +90,8 @@ def robot_joints(pf: PlantFile) -> list[RobotJoint]:
 
 def joint_pid(j: RobotJoint, period: float = PERIOD) -> PidDesign:
     tau_max = j.params.tau_max
-    cfg = TuneConfig(dt=period, i_limit_nm=min(tau_max, max(0.3, 2.0 * j.gravity_nm)),
-                     out_limit_nm=tau_max, f_max_hz=min(TuneConfig.f_max_hz, 0.4 / period))
-    return design_pid(j.model, cfg, delay=1)
+    return design_pid_at(j.model, period, i_limit_nm=min(tau_max, max(0.3, 2.0 * j.gravity_nm)),
+                         out_limit_nm=tau_max)
 
 
 def _num(x: float) -> str:

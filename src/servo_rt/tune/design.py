@@ -153,6 +153,16 @@ def design_pid(model: TwoMass, cfg: TuneConfig, delay: int = 1) -> PidDesign:
                       f"PM {last.phase_margin_deg:.3g} deg, GM {last.gain_margin_db:.3g} dB)")
 
 
+def design_pid_at(model: TwoMass, period: float, *, i_limit_nm: float = TuneConfig.i_limit_nm,
+                  out_limit_nm: float = TuneConfig.out_limit_nm) -> PidDesign:
+    """:func:`design_pid` for a loop at ``period`` s with the default budgets (the highest
+    excited line is kept below the Nyquist frequency, as TuneConfig requires; the design
+    does not use it)."""
+    cfg = TuneConfig(dt=period, i_limit_nm=i_limit_nm, out_limit_nm=out_limit_nm,
+                     f_max_hz=min(TuneConfig.f_max_hz, 0.4 / period))
+    return design_pid(model, cfg, delay=1)
+
+
 def feedforward(model: TwoMass, friction: FrictionFit) -> tuple[FeedForward, dict[str, float]]:
     """Fourth-order FF from J1, J2, k, b2 of the fit and b1 = the static test's viscous
     friction (its direct measurement; b1 * theta1' in eq. (13) is the same torque as the
