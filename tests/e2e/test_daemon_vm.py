@@ -32,10 +32,6 @@ GUEST = Path(__file__).with_name("daemon_helpers.py")
 KEEP = REPO / "out" / "hil"
 NAME = "daemon-vm"
 VM_TIMEOUT = 600.0          # s: boot + run + teardown, a bound only
-# Settled position at a 10 ms period: the offline simulator of the same loop (5 Hz PID, one
-# period of delay, per mille torque steps) is within ~500 counts 1 s after the move and still
-# converging on the integral: 0.05 rad motor side (= 520 counts, 6e-4 rad at the link).
-
 _ok, _why = vm_available()
 
 

@@ -106,7 +106,8 @@ class FeedForwardSection:
 @dataclass(frozen=True)
 class FrictionSection:
     """Friction feed-forward (servo_rt.core.FrictionFF), axis side units: adds
-    tau_c * tanh(v / v_eps) + b * v at the reference velocity v to the feed-forward torque."""
+    tau_c * tanh(v / v_eps) + b * v to the feed-forward torque, v the motor velocity
+    consistent with the reference (docs/configuration.md)."""
 
     enabled: bool = True
     tau_c: float = 0.0                  # N*m, Coulomb friction
