@@ -125,7 +125,7 @@ def test_mode_not_confirmed(tmp_path: Path, drive: VirtualDrive) -> None:
 
 def test_no_node(tmp_path: Path, drive: VirtualDrive) -> None:
     msg = boot(tmp_path, drive, node_id=5)
-    assert msg.endswith("node 5: no boot-up within 1.5 s"), msg
+    assert msg.endswith("node 5: no boot-up within 1.5 s (1 NMT reset sent)"), msg
 
 
 def test_the_cli_exits_2_with_one_line(tmp_path: Path, drive: VirtualDrive,

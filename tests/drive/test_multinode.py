@@ -8,6 +8,7 @@ each node's offline plant stepped with the torques the node applied (equal encod
 and the pure-Python path frame by frame (the C group must send the same frames)."""
 from __future__ import annotations
 
+import dataclasses
 import socket
 import struct
 import sys
@@ -77,8 +78,12 @@ def robot_bus(bus: int) -> list[Node]:
 
 
 def fresh(nodes: list[Node], where: str = "t.toml") -> list[Node]:
-    """The same nodes with new plants (each rig steps its own)."""
-    return [Node(n.node_id, n.cfg, make_plant(n.cfg), n.name) for n in nodes]
+    """The same nodes with new plants (each rig steps its own), SYNC watchdog 0x2010 off.
+
+    The rigs step simulated time by hand; the C watchdog counts wall time, so a slow
+    machine between two of the rig's SYNCs would fault the enabled node (a CI run did)."""
+    return [Node(n.node_id, dataclasses.replace(n.cfg, sync_timeout_us=0), make_plant(n.cfg),
+                 n.name) for n in nodes]
 
 
 class PyRig:

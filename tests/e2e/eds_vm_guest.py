@@ -56,8 +56,13 @@ def main() -> int:
             channel="vcan0", boot_timeout=300.0)
     try:
         plant_toml = d / "plant.toml"
+        # the EDS has no 0x2010, so the daemon cannot set the SYNC watchdog of the drive
+        # that impersonates it: the plant gets the VM's value from its file (with the 50 ms
+        # default, one CI run's VM stall faulted the move with EMCY 0x8700)
+        drive = {**CSP_GAINS,
+                 "sync_timeout_us": int(VM_OVERRIDES["axes"]["sync_timeout_s"] * 1e6)}
         plant_toml.write_text(re.sub(r"(?m)^\[drive\]$", "[drive]\n" + "\n".join(
-            f"{k} = {v!r}" for k, v in CSP_GAINS.items()), PLANT_CFG.read_text(), count=1))
+            f"{k} = {v!r}" for k, v in drive.items()), PLANT_CFG.read_text(), count=1))
         res["csp_gains"] = CSP_GAINS
         plant_out = open(d / "plant.out", "wb")  # noqa: SIM115 (closed below)
         r.plant = ns.popen([SERVO_RT, "plant", "--interface", "socketcan", "--channel", "vcan0",

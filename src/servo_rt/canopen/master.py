@@ -385,13 +385,33 @@ class Master:
                                   is_extended_id=False))
 
     def reset_and_wait_bootup(self, timeout: float = 2.0, retries: int = 3) -> None:
-        """NMT reset node, then wait for the boot-up message (resent: UDP may drop it)."""
-        for _ in range(retries):
+        """NMT reset node, then wait for the boot-up message; resent (UDP may drop it) after
+        ``timeout / retries`` s, each wait twice the last, within ``timeout`` s in all.
+
+        A drive slower to boot than one wait answers every reset it received with a reboot:
+        after a resend the first boot-up may answer an earlier reset, and a later one would
+        reset the drive again while it is being configured (its set-up lost). So after a
+        resend this waits until no further boot-up comes for 1.5 times the interval between
+        the last two resets."""
+        wait = timeout / max(1, retries)
+        end = time.monotonic() + timeout
+        sent, gap = 0, 0.0                  # resets sent, s between the last two
+        while True:
+            left = end - time.monotonic()
+            if left <= 0:
+                raise MasterError(f"node {self.node_id}: no boot-up within {timeout} s "
+                                  f"({sent} NMT reset{'s' if sent != 1 else ''} sent)")
             self._bootup.clear()
             self.nmt(f.NmtCommand.RESET_NODE)
-            if self._bootup.wait(timeout / retries):
+            sent += 1
+            t = min(wait, left)
+            if self._bootup.wait(t):
+                break
+            gap, wait = t, 2 * wait
+        for _ in range(sent - 1):           # at most one boot-up per reset still in flight
+            self._bootup.clear()
+            if not self._bootup.wait(1.5 * gap):
                 return
-        raise MasterError(f"node {self.node_id}: no boot-up within {timeout} s")
 
     # --------------------------------------------------------------- SDO
     def sdo_read(self, index: int, sub: int = 0) -> bytes:

@@ -188,7 +188,15 @@ class DemoSession:
         try:
             self._c().enable()
         except ControlError as exc:
-            raise DemoFailure(f"enable failed: {exc.message}") from None
+            why = ""
+            try:
+                st = self._c().status()
+            except ControlError:
+                st = {}
+            if st.get("state") == "FAULT":
+                why = f"; the daemon is in FAULT: {self._fault_text(st)}"
+            raise DemoFailure(f"enable failed: {exc.message}{why}\n  daemon output "
+                              f"({self.daemon_out}):\n{_tail(self.daemon_out, 12)}") from None
         st = self._c().status()
         return {n: float(a["reference"]) for n, a in st["axes"].items()}
 
