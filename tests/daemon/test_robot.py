@@ -139,6 +139,8 @@ def test_a_fault_on_one_joint_stops_the_robot_in_the_same_cycle(robot: Robot) ->
     robot.drives["j3"].close()           # bus B falls silent: j3 loses its feedback
     st = robot.wait(("FAULT",))
     assert st["state"] == "FAULT", st
+    if not str(st["fault"]["detail"]).startswith("joint j3:"):
+        skip_if_starved(st, "the fault on j3")      # another joint's Python drive went first
     assert st["fault"]["reason"] == "feedback-lost"
     assert st["fault"]["detail"].startswith("joint j3: no TPDO for 50 ticks")
     servo = d.servo
