@@ -93,3 +93,48 @@ def test_no_bootup_names_the_node_and_the_resets() -> None:
     with pytest.raises(MasterError, match=r"node 5: no boot-up within 0.7 s \(3 NMT resets sent\)"):
         _boot(None, timeout=0.7, retries=7)          # waits 0.1, 0.2, 0.4 (cut to the rest)
     assert time.monotonic() - t0 == pytest.approx(0.7, abs=0.3)
+
+
+def _reader_threads(m: Master) -> list[threading.Thread]:
+    assert m._notifier is not None
+    return [t for t in m._notifier._readers if isinstance(t, threading.Thread)]
+
+
+def test_a_bus_shut_down_under_an_open_master_ends_its_receive_thread() -> None:
+    """Every recv on a closed bus raises at once: handled as a dropped frame, the receive
+    thread would spin a CPU for the rest of the process (it did, through a CI run)."""
+    bus = can.Bus(interface="virtual", channel=f"closed-{uuid.uuid4().hex}")
+    m = Master(bus, NODE).open()
+    readers = _reader_threads(m)
+    bus.shutdown()
+    for t in readers:
+        t.join(2.0)
+    assert not any(t.is_alive() for t in readers)
+    m.close()
+
+
+class BrokenBus(can.BusABC):
+    """Open, but every receive fails (an interface gone bad)."""
+
+    def __init__(self) -> None:
+        super().__init__(channel="broken")
+        self.channel_info = "broken"
+
+    def _recv_internal(self, timeout: float | None) -> tuple[None, bool]:
+        raise can.CanOperationError("Network is down")
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        pass
+
+
+def test_nothing_but_receive_errors_ends_the_receive_thread(caplog: pytest.LogCaptureFixture) -> None:
+    bus = BrokenBus()
+    m = Master(bus, NODE).open()
+    readers = _reader_threads(m)
+    for t in readers:
+        t.join(10.0)
+    assert not any(t.is_alive() for t in readers)
+    assert m.dropped == Master._Listener.MAX_ERRORS_IN_A_ROW
+    assert "receive errors in a row on broken, the last: Network is down" in caplog.text
+    m.close()
+    bus.shutdown()

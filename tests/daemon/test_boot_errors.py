@@ -68,6 +68,8 @@ def boot(tmp_path: Path, drive: VirtualDrive, *, node_id: int = 1, eds: str = ""
     try:
         with pytest.raises(InputError) as ei:
             d.start(boot_timeout=1.5)
+        # the failed start closed the masters it opened (their receive threads end)
+        assert all(al.link.master._notifier is None for al in d.links)
     finally:
         d.shutdown(timeout=2.0)
         bus.shutdown()

@@ -14,6 +14,7 @@ Two phases on one python-can bus:
 """
 from __future__ import annotations
 
+import logging
 import math
 import struct
 import threading
@@ -32,6 +33,8 @@ from servo_rt.canopen.consumers import EmcyConsumer, HeartbeatConsumer
 from servo_rt.canopen.od import STRUCT_FORMAT, DataType
 from servo_rt.canopen.pdo import COB_ID_INVALID, mapping_entry, pdo_cob_id
 from servo_rt.cia402 import objects as o
+
+log = logging.getLogger("servo_rt.canopen")
 
 EDS_PATH = str(files("servo_rt.data") / "servo_rt_drive.eds")
 
@@ -347,17 +350,37 @@ class Master:
             self.network.notify(cob, bytearray(data), msg.timestamp)
 
     class _Listener(can.Listener):
+        #: errors in a row, no frame between, after which the bus is taken for broken
+        MAX_ERRORS_IN_A_ROW = 10_000
+
         def __init__(self, master: Master) -> None:
             self.master = master
+            self.errors_in_a_row = 0
 
         def on_message_received(self, msg: can.Message) -> None:
+            self.errors_in_a_row = 0
             self.master.dispatch(msg)
 
         def on_error(self, exc: Exception) -> None:
             """A frame python-can could not decode (udp_multicast): count it, keep going.
-            Anything else is not handled here (python-can then ends the receive thread)."""
+            Other errors are not handled here (python-can then ends the receive thread). On
+            a bus shut down under the master, or one that gives nothing but errors, every
+            recv raises at once: the receive thread ends, quietly (kept going, it spun a
+            CPU for the rest of the process)."""
+            bus = self.master.bus
             if not isinstance(exc, can.CanOperationError):
                 raise NotImplementedError
+            self.errors_in_a_row += 1
+            closed = bool(getattr(bus, "_is_shutdown", False))
+            if closed or self.errors_in_a_row > self.MAX_ERRORS_IN_A_ROW:
+                if not closed:
+                    log.error("node %d: %d receive errors in a row on %s, the last: %s; the "
+                              "master stops receiving", self.master.node_id,
+                              self.errors_in_a_row, bus.channel_info, exc)
+                notifier = self.master._notifier
+                if notifier is not None:
+                    notifier._stopped = True     # its loop's flag (stop() joins this thread)
+                return
             self.master.dropped += 1
 
     def open(self) -> Master:

@@ -42,7 +42,10 @@ class Parser(argparse.ArgumentParser):
         raise UsageError(self.prog, f"{message} (see {self.prog} --help)")
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The parser of every subcommand, or of ``only`` (a command name) when it is one: each
+    ``cmd_<name>`` module imports what its command needs, so ``servo-rt ctl`` starts without
+    numpy, python-can or the C core (scripts call it in loops; an emulated VM took minutes)."""
     parser = Parser(
         prog="servo-rt",
         description="Real-time servo-loop runtime for flexible-joint robots.",
@@ -50,10 +53,12 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=Parser)
     from servo_rt import cli
 
-    for info in sorted(pkgutil.iter_modules(cli.__path__), key=lambda m: m.name):
-        if info.name.startswith("cmd_"):
-            module = importlib.import_module(f"servo_rt.cli.{info.name}")
-            module.register(sub)
+    names = sorted(m.name for m in pkgutil.iter_modules(cli.__path__)
+                   if m.name.startswith("cmd_"))
+    if only is not None and f"cmd_{only}" in names:
+        names = [f"cmd_{only}"]
+    for name in names:
+        importlib.import_module(f"servo_rt.cli.{name}").register(sub)
     return parser
 
 
@@ -74,10 +79,11 @@ def _quiet_stdout() -> None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
+    args_in = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser(args_in[0] if args_in and not args_in[0].startswith("-") else None)
     prog = "servo-rt"
     try:
-        args = parser.parse_args(argv)
+        args = parser.parse_args(args_in)
         if not getattr(args, "func", None):
             parser.print_help()
             return EXIT_INPUT

@@ -410,6 +410,8 @@ class Daemon:
             try:
                 scaling = al.link.boot(boot_timeout)
             except (MasterError, TimeoutError, SdoError) as exc:
+                for other in self.links:        # their receive threads: the buses close next
+                    other.link.master.close()
                 b = self.cfg.bus_of(al.joint.cfg)
                 raise InputError(f"drive {al.joint.cfg.node_id} ({al.joint.name}) on "
                                  f"{b.interface}:{b.channel}: {exc}") from None
