@@ -59,6 +59,9 @@ def _boot(boot_s: float | None, timeout: float, retries: int) -> tuple[SlowBootD
     try:
         m.reset_and_wait_bootup(timeout=timeout, retries=retries)
         return drive, time.monotonic()
+    except BaseException:
+        drive.close()
+        raise
     finally:
         m.close()
         bus.shutdown()
