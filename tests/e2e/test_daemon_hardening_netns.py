@@ -112,8 +112,13 @@ def _emcy_code(m: Any) -> int | None:
 
 
 def _moving(r: Any, q: float, T: float, at: float) -> dict[str, Any]:
-    """Enable, move to q (rad, motor side) in T s; wait until `at` s of the move."""
+    """Enable, move to q (rad, motor side) in T s; wait until `at` s of the move. The move
+    starts once the journal holds a chunk (a kill before the first one leaves a recording
+    with no rows, nothing to check: a CI run's ctl was quick enough for that)."""
+    from servo_rt.daemon.recorder import CHUNK_S
+
     r.ctl("enable")
+    r.wait_status(lambda s: s["t"] >= 2 * CHUNK_S + 0.5, 60.0, "the journal's first chunk")
     reply = json.loads(r.ctl("move", f"{q!r}:{T!r}").stdout)
     st = r.wait_status(lambda s: s["t"] >= reply["t_start"] + at, 60.0, "mid-move")
     if st["state"] != "MOVING":

@@ -160,7 +160,9 @@ def test_tpdo_loss_is_counted_and_below_the_threshold(tmp_path: Path, rate: floa
     # the daemon's count of ticks without a TPDO1: every drop, plus at most the VM's own
     assert len(drops) <= incomplete <= len(drops) + len(natural)
     assert after["state"] == "ENABLED" and after["fault"] is None
-    assert not np.any(rec["state"] == state_code("FAULT"))
+    # no FAULT up to the window's end (after it the daemon shuts down: a CI run's VM
+    # stalled the drive 10 ms there, a feedback-lost of the shutdown, not of the loss)
+    assert not np.any(rec["state"][:k1 + 1] == state_code("FAULT"))
     err = after["axes"]["joint1"]["position"] - MOVE[0]
     assert abs(err) < 0.5, err                     # 1.25 % of the move, 1 s after its end
     fault_table.add(f"TPDO1 loss {rate:.1%}", injected=len(drops),
