@@ -13,6 +13,8 @@ Checked against two references:
 """
 from __future__ import annotations
 
+import math
+import sys
 import threading
 
 import numpy as np
@@ -143,8 +145,15 @@ def test_a_move_planned_late_starts_later_not_midway(planning_s: float, T: float
     mc.plan = plan  # type: ignore[method-assign]
     joints = {f"j{i + 1}": [Waypoint(1.0 + i, T)] for i in range(3)}
     reply = mc.move(None, [], joints=joints)
-    late = planning_s > LEAD_S * 0.5
-    expect = clock.t + LEAD_S if late else 10.0 + LEAD_S
+    # the pushes may wait for the GIL a switch interval per C call (one per segment, joint)
+    pushing = sys.getswitchinterval() * (sum(j.axis.depth for j in mc.joints) + 3)
+    late = planning_s > LEAD_S * 0.5 - pushing
+    if late:        # the next tick of the servo thread's grid after the lead and the pushes
+        k = math.ceil((clock.t + LEAD_S + pushing - 10.0) / mc.period - 1e-9)
+        expect = 10.0 + k * mc.period
+        assert expect - mc.period < clock.t + LEAD_S + pushing <= expect + 1e-9
+    else:
+        expect = 10.0 + LEAD_S
     assert reply["t_start"] == pytest.approx(expect, abs=1e-9)
     assert reply["t_end"] == pytest.approx(expect + T, abs=1e-9)
     assert mc.counters["late_plans"] == int(late)

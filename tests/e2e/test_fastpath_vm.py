@@ -61,8 +61,14 @@ def test_daemon_move_with_the_c_fast_path_over_vcan0(tmp_path: Path) -> None:
     # has one row per step). As in test_daemon_vm.py: more than a quarter caught.
     dropped = len(rows) - count[0x080]
     assert len(rows) // 4 < count[0x080] <= len(rows), (count[0x080], len(rows))
+    # what candump misses of the other frames is only estimated by its missed SYNCs; it
+    # loses a drive's burst of three TPDOs more often than a lone SYNC (one CI run: 1 SYNC,
+    # 3 TPDO1 and 11 TPDO2 of 3144), so up to 1 % of the steps more for those
+    slack = dropped + len(rows) // 100
     assert count[0x201] >= count[0x080] - 3 - dropped   # RPDO1 before every SYNC of the loop
-    assert count[0x181] >= count[0x080] - 1 - dropped   # TPDO1 answers every SYNC
+    assert count[0x181] >= count[0x080] - 1 - slack     # TPDO1 answers every SYNC
+    # and the daemon's own count, no recorder in between: a TPDO for 99 % of its cycles
+    assert st["bus"]["incomplete"] <= st["bus"]["cycles"] // 100, st["bus"]
     counters = [d[0] for cob, d in frames if cob == 0x080]
     gaps = [(i, a, b) for i, (a, b) in enumerate(itertools.pairwise(counters))
             if b != a % 240 + 1]

@@ -24,6 +24,7 @@ import copy
 import dataclasses
 import logging
 import math
+import sys
 import threading
 import time
 from collections.abc import Mapping, Sequence
@@ -341,14 +342,18 @@ class MotionControl:
         return delay
 
     def _retime(self, planned: Sequence[_Planned], t0: float) -> float:
-        """A move from rest planned for ``t0`` that is no longer ahead of the servo thread
-        (planning took longer than LEAD_S: a slow or loaded machine, many joints) starts
-        LEAD_S from now instead, every joint by the same shift: pushed as planned, the
-        reference would jump to where the path is at the servo thread's time."""
+        """A move from rest planned for ``t0`` that is no longer ahead of the servo thread by
+        the time its segments are in the queues (planning took longer than LEAD_S: a slow or
+        loaded machine, many joints) starts later instead, every joint by the same shift, a
+        whole number of periods: pushed as planned, the reference of a joint pushed late
+        would jump to where the path is at the servo thread's time. The pushes' own time
+        counts: each segment is one C call that lets other Python threads take the GIL for
+        up to a switch interval (5 ms by default: a CI run's sixth joint came a tick late)."""
         now = self._now()
-        if t0 >= now + LEAD_S * 0.5:
+        pushing = sys.getswitchinterval() * (sum(len(p.table) for p in planned) + len(planned))
+        if t0 >= now + LEAD_S * 0.5 + pushing:
             return 0.0
-        dt = now + LEAD_S - t0
+        dt = math.ceil((now + LEAD_S + pushing - t0) / self.period - 1e-9) * self.period
         for p in planned:
             p.table = p.table.shifted(dt)
             p.plan_end = (p.plan_end[0] + dt, p.plan_end[1])
