@@ -46,6 +46,15 @@ int srt_canio_init(srt_canio *io, int32_t fd, int32_t node_id)
     io->fb.link_acc = NAN;
     io->ferr_limit = INFINITY;
     io->mode = SRT_MODE_CST;
+    io->tpdo_sync_mask = 1u;
+    return SRT_OK;
+}
+
+int srt_canio_set_sync(srt_canio *io, uint32_t tpdo_mask, int32_t rpdo_sync)
+{
+    if (!io) return SRT_E_ARG;
+    io->tpdo_sync_mask = tpdo_mask | 1u;
+    io->rpdo_sync = rpdo_sync ? 1 : 0;
     return SRT_OK;
 }
 
@@ -336,10 +345,15 @@ int srt_link_rx(const srt_link *l, srt_rx_frame *f)
     return decode_rx(l, buf, n, n > (ssize_t)sizeof buf, f);
 }
 
-int srt_link_rx_batch(const srt_link *l, srt_rx_frame *f, int32_t *kind, uint32_t cap)
+int srt_link_rx_batch(const srt_link *l, srt_rx_frame *f, int32_t *kind, int64_t *rt_ns,
+                      uint32_t cap)
 {
-    enum { MAX = SRT_LINK_BATCH };
+    enum { MAX = SRT_LINK_BATCH, CTL = CMSG_SPACE(sizeof(struct timespec)) };
     uint8_t buf[MAX][UDP_RX_BUF];
+    union {
+        struct cmsghdr h;
+        uint8_t b[CTL];
+    } ctl[MAX];
     struct iovec iov[MAX];
     struct mmsghdr mm[MAX];
     if (cap > MAX) cap = MAX;
@@ -348,6 +362,10 @@ int srt_link_rx_batch(const srt_link *l, srt_rx_frame *f, int32_t *kind, uint32_
         iov[k] = (struct iovec){.iov_base = buf[k], .iov_len = sizeof buf[k]};
         mm[k].msg_hdr.msg_iov = &iov[k];
         mm[k].msg_hdr.msg_iovlen = 1;
+        if (rt_ns) {
+            mm[k].msg_hdr.msg_control = ctl[k].b;
+            mm[k].msg_hdr.msg_controllen = sizeof ctl[k].b;
+        }
     }
     int n;
     do n = recvmmsg(l->fd, mm, cap, MSG_DONTWAIT, NULL);
@@ -360,6 +378,16 @@ int srt_link_rx_batch(const srt_link *l, srt_rx_frame *f, int32_t *kind, uint32_
             break;
         }
         kind[k] = decode_rx(l, buf[k], len, (mm[k].msg_hdr.msg_flags & MSG_TRUNC) != 0, &f[k]);
+        if (!rt_ns) continue;
+        rt_ns[k] = 0;
+        for (struct cmsghdr *c = CMSG_FIRSTHDR(&mm[k].msg_hdr); c;
+             c = CMSG_NXTHDR(&mm[k].msg_hdr, c)) {
+            if (c->cmsg_level == SOL_SOCKET && c->cmsg_type == SCM_TIMESTAMPNS) {
+                struct timespec ts;
+                memcpy(&ts, CMSG_DATA(c), sizeof ts);
+                rt_ns[k] = (int64_t)ts.tv_sec * 1000000000 + ts.tv_nsec;
+            }
+        }
     }
     return n;
 }
@@ -465,6 +493,12 @@ void srt_canio_take(srt_canio *io, uint32_t i, const srt_rx_frame *f, int64_t st
     *received |= 1u << i;
     ++io->stats.tpdos;
     if (i == 0) ++io->answers;
+}
+
+void srt_canio_sync_sent(srt_canio *io)
+{
+    if (io->answers > io->syncs) io->answers = io->syncs;
+    ++io->syncs;
 }
 
 int srt_canio_owed(const srt_canio *io)
@@ -716,7 +750,7 @@ int srt_can_cycle(srt_canio *io, srt_axis *ax, srt_tick_out *tick, double t, int
         return SRT_E_SYS;
     }
     if (io->sync_overflow >= 2) io->sync_index = (io->sync_index + 1) % io->sync_overflow;
-    ++io->syncs;
+    srt_canio_sync_sent(io);
     res->sync_counter = counter;
     ++res->sent;
     res->done_ns = srt_rt_now_ns();

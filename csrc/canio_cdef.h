@@ -182,6 +182,9 @@ typedef struct srt_canio {
     uint64_t syncs;             /* SYNCs sent on the axis' bus (by whoever sends them) */
     uint64_t answers;           /* TPDO1 frames received */
     int32_t lag_runs;           /* cycles in a row with answers but one still owed */
+    int32_t rpdo_sync;          /* every RPDO is synchronous (0..240): the drive takes what
+                                 * came last before a SYNC, so it may be sent ahead of it */
+    uint32_t tpdo_sync_mask;    /* TPDOs the drive sends after every SYNC (bit i: TPDO i+1) */
     int32_t _pad2;
     srt_can_feedback fb;
     srt_can_stats stats;
@@ -226,6 +229,9 @@ int srt_canio_add_tpdo(srt_canio *io, uint32_t cob_id, uint32_t n, const uint8_t
  * packed in order (<= 8 bytes). Before srt_canio_configure; none: the CST RPDO1. */
 int srt_canio_add_rpdo(srt_canio *io, uint32_t cob_id, uint32_t n, const uint8_t *types,
                        const uint8_t *fields);
+/* The PDOs' transmission: the TPDOs sent after every SYNC (bit i: TPDO i+1; TPDO1 always);
+ * rpdo_sync 1 if every RPDO is synchronous (transmission type 0..240). Default: TPDO1, 0. */
+int srt_canio_set_sync(srt_canio *io, uint32_t tpdo_mask, int32_t rpdo_sync);
 /* The mode of operation (SRT_MODE_*, cia402_cdef.h) the RPDO values follow, and in CSV the
  * position loop's gain (1/s, >= 0; unused in the other modes). Before configure. */
 int srt_canio_set_mode(srt_canio *io, int32_t mode, double csv_gain);

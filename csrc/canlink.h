@@ -34,13 +34,20 @@ int srt_link_send(const srt_link *l, uint32_t cob, uint32_t len, const uint8_t *
 #define SRT_LINK_BATCH 16   /* frames per batch call */
 /* Every pending frame up to cap (<= SRT_LINK_BATCH) in ONE system call (recvmmsg): the
  * count (0: none pending), kind[k] as srt_link_rx's result per frame; -1 with errno on an
- * error. */
-int srt_link_rx_batch(const srt_link *l, srt_rx_frame *f, int32_t *kind, uint32_t cap);
+ * error. rt_ns (may be NULL): each frame's arrival, CLOCK_REALTIME ns, where the socket
+ * has SO_TIMESTAMPNS on, else 0. */
+int srt_link_rx_batch(const srt_link *l, srt_rx_frame *f, int32_t *kind, int64_t *rt_ns,
+                      uint32_t cap);
 /* n (<= SRT_LINK_BATCH) frames, in order, in one system call where the socket takes them
  * all (sendmmsg): the count sent, or -1 with errno if none. */
 int srt_link_send_batch(const srt_link *l, const uint32_t *cob, const uint32_t *len,
                         const uint8_t (*data)[8], uint32_t n);
 
+/* A SYNC went out on io's bus: one more TPDO1 owed. An answer beyond the SYNCs sent before
+ * it (a drive that answered twice, a late answer after a later one) is not taken for the
+ * answer to this one: counted here, not only at the next tick, because a tick computed ahead
+ * runs while the answer to the last SYNC is still on its way. */
+void srt_canio_sync_sent(srt_canio *io);
 /* 1 if cob is one of io's RPDOs (our own frame, looped back by multicast). */
 int srt_canio_is_rpdo(const srt_canio *io, uint32_t cob);
 /* io's RPDO frames for this tick's result res (final: the shutdown controlword, zero

@@ -6,6 +6,7 @@
 #include <sched.h>
 #include <string.h>
 #include <sys/mman.h>
+#include <sys/socket.h>
 #include <time.h>
 
 #include "canlink.h"
@@ -28,6 +29,7 @@ int srt_servo_init(srt_servo *S, double period_s, int32_t policy)
     const int rc = srt_rtloop_init(&S->loop, (int64_t)llround(period_s * 1e9), policy, 1000);
     if (rc != SRT_OK) return rc;
     if (srt_hist_init(&S->compute_hist, 10) != SRT_OK) return SRT_E_ARG;
+    S->ahead_ns = S->loop.period_ns / 2;
     return srt_hist_init(&S->sync_hist, 1000);
 }
 
@@ -42,6 +44,10 @@ int srt_servo_add_bus(srt_servo *S, int32_t fd, uint32_t sync_overflow, uint32_t
     b->transport = SRT_CAN_TR_RAW;
     b->sync_overflow = sync_overflow;
     b->sync_index = sync_index;
+    /* arrival times of the frames (drain_bus); without them a frame counts as come after the
+     * last SYNC, as it does in a cycle that reads at its deadline */
+    const int on = 1;
+    (void)setsockopt(fd, SOL_SOCKET, SO_TIMESTAMPNS, &on, sizeof on);
     return S->n_buses++;
 }
 
@@ -109,6 +115,13 @@ int srt_servo_set_rt(srt_servo *S, int32_t priority, int32_t cpu, int32_t mlock,
     S->mlock = mlock ? 1 : 0;
     S->overrun_fault_after = overrun_fault_after;
     S->wait_ns = wait_ns;
+    return SRT_OK;
+}
+
+int srt_servo_set_ahead(srt_servo *S, int64_t ahead_ns)
+{
+    if (!S || S->started || ahead_ns < 0 || ahead_ns >= S->loop.period_ns) return SRT_E_ARG;
+    S->ahead_ns = ahead_ns;
     return SRT_OK;
 }
 
@@ -180,7 +193,7 @@ static void latch(srt_servo *S, int32_t i, int32_t reason, int32_t origin)
     A->mode = SRT_AX_FAULT;
     A->fault = reason;
     A->fault_axis = origin;
-    A->fault_tick = S->cycles;
+    A->fault_tick = S->tick_cycle;
     A->engaged = 0;
     switch (reason) {
     case SRT_CAN_GUARD_FEEDBACK: A->fault_value = A->io->missing; break;
@@ -341,44 +354,73 @@ static void take_frame(srt_servo *S, int32_t b, const srt_rx_frame *f, int64_t s
     push_frame(S, b, f, stamp);
 }
 
-/* Drain bus b, a batch per system call: 0, or -1 with errno on a receive error. */
+/* The SYNC that went out on bus b counts from now on: each of its axes owes one more TPDO1. */
+static void sync_counts(srt_servo *S, int32_t b)
+{
+    srt_servo_bus *B = &S->bus[b];
+    if (!B->sync_pending) return;
+    B->sync_pending = 0;
+    for (int32_t i = 0; i < S->n_axes; ++i)
+        if (S->axis[i].bus == b) srt_canio_sync_sent(S->axis[i].io);
+}
+
+/* Drain bus b, a batch per system call: 0, or -1 with errno on a receive error. A frame that
+ * arrived before the last SYNC went out (its kernel timestamp says so; a tick computed ahead
+ * reads the bus only after the SYNC) is weighed against the SYNCs before it: a late or
+ * repeated answer is not taken for the answer to that SYNC. */
 static int drain_bus(srt_servo *S, int32_t b, uint32_t *got)
 {
     srt_servo_bus *B = &S->bus[b];
     const srt_link l = {B->fd, B->transport, B->dest_len, B->dest};
     srt_rx_frame f[SRT_LINK_BATCH];
     int32_t kind[SRT_LINK_BATCH];
+    int64_t rt[SRT_LINK_BATCH];
     for (;;) {
-        const int n = srt_link_rx_batch(&l, f, kind, SRT_LINK_BATCH);
+        const int n = srt_link_rx_batch(&l, f, kind, rt, SRT_LINK_BATCH);
         if (n < 0) return -1;
         const int64_t stamp = srt_rt_now_ns();
         for (int k = 0; k < n; ++k) {
+            if (B->sync_pending && (rt[k] == 0 || rt[k] >= B->sync_rt_ns)) sync_counts(S, b);
             if (kind[k] == 2) ++B->dropped;
             else take_frame(S, b, &f[k], stamp, got);
         }
-        if (n < SRT_LINK_BATCH) return 0;
+        if (n < SRT_LINK_BATCH) {
+            sync_counts(S, b);          /* what comes from now on came after it */
+            return 0;
+        }
     }
 }
 
-static int waiting_for(const srt_servo *S)
+/* A TPDO1 owed by an axis (the cycle waits for it up to wait_ns); with `all` (what
+ * srt_servo_prepare waits for), also the first answer of a drive and the other TPDOs sent
+ * after every SYNC of one that has answered before. */
+static int waiting_for(const srt_servo *S, int all)
 {
-    for (int32_t i = 0; i < S->n_axes; ++i)
-        if (srt_canio_owed(S->axis[i].io)) return 1;
+    for (int32_t i = 0; i < S->n_axes; ++i) {
+        const srt_canio *io = S->axis[i].io;
+        if (srt_canio_owed(io)) return 1;
+        if (!all) continue;
+        if (io->answers < io->syncs) return 1;
+        if (io->feedback_seen && (S->got[i] & io->tpdo_sync_mask) != io->tpdo_sync_mask)
+            return 1;
+    }
     return 0;
 }
 
-static void receive(srt_servo *S, int64_t t_start, uint32_t *got, int32_t *bus_err)
+static void bus_failed(srt_servo *S, int32_t b)
+{
+    S->bus_err[b] = errno ? errno : EIO;
+    S->bus[b].last_errno = S->bus_err[b];
+}
+
+/* Drain every bus into S->got; then, while waiting_for(S, all), poll them until `until`. */
+static void receive(srt_servo *S, int64_t until, int all)
 {
     for (int32_t b = 0; b < S->n_buses; ++b)
-        if (drain_bus(S, b, got) < 0) {
-            bus_err[b] = errno ? errno : EIO;
-            S->bus[b].last_errno = bus_err[b];
-        }
-    if (S->wait_ns <= 0) return;
-    const int64_t deadline = t_start + S->wait_ns;
+        if (drain_bus(S, b, S->got) < 0) bus_failed(S, b);
     struct pollfd pfd[SRT_SERVO_MAX_BUSES];
-    while (waiting_for(S)) {
-        const int64_t left = deadline - srt_rt_now_ns();
+    while (waiting_for(S, all)) {
+        const int64_t left = until - srt_rt_now_ns();
         if (left <= 0) return;
         for (int32_t b = 0; b < S->n_buses; ++b)
             pfd[b] = (struct pollfd){.fd = S->bus[b].fd, .events = POLLIN};
@@ -388,9 +430,8 @@ static void receive(srt_servo *S, int64_t t_start, uint32_t *got, int32_t *bus_e
         if (r <= 0) return;
         for (int32_t b = 0; b < S->n_buses; ++b) {
             if (pfd[b].revents & (POLLERR | POLLHUP | POLLNVAL)) return;
-            if ((pfd[b].revents & POLLIN) && drain_bus(S, b, got) < 0) {
-                bus_err[b] = errno ? errno : EIO;
-                S->bus[b].last_errno = bus_err[b];
+            if ((pfd[b].revents & POLLIN) && drain_bus(S, b, S->got) < 0) {
+                bus_failed(S, b);
                 return;
             }
         }
@@ -504,8 +545,19 @@ static void step_axis(srt_servo *S, int32_t i, double t, uint32_t got)
     }
 }
 
-/* The RPDOs of bus b's axes, then its SYNC (one system call per SRT_LINK_BATCH frames). */
-static void send_bus(srt_servo *S, int32_t b, int final)
+/* Every axis of bus b takes synchronous RPDOs only: they may go out before the SYNC. */
+static int rpdos_ahead(const srt_servo *S, int32_t b)
+{
+    for (int32_t i = 0; i < S->n_axes; ++i)
+        if (S->axis[i].bus == b && !S->axis[i].io->rpdo_sync) return 0;
+    return 1;
+}
+
+enum { SEND_RPDOS = 1, SEND_SYNC = 2 };
+
+/* The RPDOs of bus b's axes and/or its SYNC, in that order (one system call per
+ * SRT_LINK_BATCH frames). */
+static void send_bus(srt_servo *S, int32_t b, int final, int what)
 {
     srt_servo_bus *B = &S->bus[b];
     const srt_link l = {B->fd, B->transport, B->dest_len, B->dest};
@@ -513,19 +565,28 @@ static void send_bus(srt_servo *S, int32_t b, int final)
     uint32_t cob[CAP], len[CAP];
     uint8_t data[CAP][8];
     uint32_t n = 0;
-    for (int32_t i = 0; i < S->n_axes; ++i) {
+    for (int32_t i = 0; i < S->n_axes && (what & SEND_RPDOS); ++i) {
         srt_servo_axis *A = &S->axis[i];
         if (A->bus != b) continue;
         n += srt_canio_rpdos(A->io, &A->res, final, cob + n, len + n, data + n);
         A->cw_prev = final ? SRT_CWV_SHUTDOWN : (uint16_t)A->res.controlword;
     }
-    uint8_t counter = 0;
-    if (B->sync_overflow >= 2) counter = (uint8_t)(B->sync_index + 1);
-    cob[n] = SYNC_COB;
-    len[n] = counter ? 1 : 0;
-    memset(data[n], 0, 8);
-    data[n][0] = counter;
-    ++n;
+    if (what & SEND_SYNC) {
+        uint8_t counter = 0;
+        if (B->sync_overflow >= 2) counter = (uint8_t)(B->sync_index + 1);
+        cob[n] = SYNC_COB;
+        len[n] = counter ? 1 : 0;
+        memset(data[n], 0, 8);
+        data[n][0] = counter;
+        ++n;
+    }
+    if (!n) return;
+    if (what & SEND_SYNC) {
+        sync_counts(S, b);              /* the one before, if no frame came since */
+        struct timespec now;
+        clock_gettime(CLOCK_REALTIME, &now);
+        B->sync_rt_ns = (int64_t)now.tv_sec * NS_PER_S + now.tv_nsec;
+    }
     int sent = 0;                       /* in batches of SRT_LINK_BATCH, in order */
     for (uint32_t k = 0; k < n; k += SRT_LINK_BATCH) {
         const uint32_t m = n - k < SRT_LINK_BATCH ? n - k : SRT_LINK_BATCH;
@@ -539,10 +600,8 @@ static void send_bus(srt_servo *S, int32_t b, int final)
         B->last_errno = errno;
     }
     if (sent > 0) B->frames_out += (uint64_t)sent;
-    if (sent == (int)n) {
-        for (int32_t i = 0; i < S->n_axes; ++i)   /* each axis on the bus owes its TPDO1 */
-            if (S->axis[i].bus == b) ++S->axis[i].io->syncs;
-    }
+    if (!(what & SEND_SYNC)) return;
+    if (sent == (int)n) B->sync_pending = 1;   /* counted by the next drain (sync_counts) */
     if (B->sync_overflow >= 2) B->sync_index = (B->sync_index + 1) % B->sync_overflow;
 }
 
@@ -568,6 +627,7 @@ static void publish(srt_servo *S, const srt_tick_timing *tm, double t, int64_t s
     st->latency_ns = tm->latency_ns;
     st->sync_out_ns = sync_ns;
     st->work_ns = work_ns;
+    st->ahead_ticks = S->ahead_ticks;
     st->tel_lost = S->tel_lost;
     st->frames_lost = S->frames_lost;
     st->frames_rx = S->frames_rx;
@@ -660,29 +720,26 @@ static void record(srt_servo *S, const srt_tick_timing *tm, int64_t sync_ns)
     st_rel(&S->tel_tail, tail);
 }
 
-int srt_servo_cycle(srt_servo *S, const srt_tick_timing *tm)
+static void fault_groups(srt_servo *S);
+
+/* Steps 3-4 of the tick of time t on what receive() read (S->got, S->bus_err, then cleared). */
+static void compute(srt_servo *S, double t)
 {
-    if (!S || !tm) return SRT_E_ARG;
-    const int64_t start = srt_rt_now_ns();
-    const double t = (double)tm->index * S->period_s;
-    ++S->cycles;
-    apply_commands(S);
-    if (tm->overrun) {
-        ++S->overrun_streak;
-        if (S->overrun_fault_after && S->overrun_streak >= (uint32_t)S->overrun_fault_after)
-            for (int32_t i = 0; i < S->n_axes; ++i) latch(S, i, SRT_FAULT_OVERRUN, -1);
-    } else {
-        S->overrun_streak = 0;
-    }
-    uint32_t got[SRT_SERVO_MAX_AXES] = {0};
-    int32_t bus_err[SRT_SERVO_MAX_BUSES] = {0};
-    receive(S, start, got, bus_err);
     const int64_t c0 = srt_rt_now_ns();
     for (int32_t i = 0; i < S->n_axes; ++i) {
-        if (bus_err[S->axis[i].bus]) S->axis[i].pending_fault = SRT_FAULT_SYS;
-        step_axis(S, i, t, got[i]);
+        if (S->bus_err[S->axis[i].bus]) S->axis[i].pending_fault = SRT_FAULT_SYS;
+        step_axis(S, i, t, S->got[i]);
     }
-    /* fault groups: every axis of a faulted axis' group stops in this same cycle */
+    memset(S->got, 0, sizeof S->got);
+    memset(S->bus_err, 0, sizeof S->bus_err);
+    fault_groups(S);
+    srt_hist_add(&S->compute_hist, srt_rt_now_ns() - c0);
+}
+
+/* Fault groups: every axis of a faulted axis' group stops in this same cycle; a faulted
+ * axis sends no torque and the fault controlword. */
+static void fault_groups(srt_servo *S)
+{
     for (int32_t i = 0; i < S->n_axes; ++i) {
         const srt_servo_axis *A = &S->axis[i];
         if (A->mode != SRT_AX_FAULT || A->fault == SRT_FAULT_GROUP) continue;
@@ -696,8 +753,55 @@ int srt_servo_cycle(srt_servo *S, const srt_tick_timing *tm)
             A->res.torque_permille = 0;
         }
     }
-    srt_hist_add(&S->compute_hist, srt_rt_now_ns() - c0);
-    for (int32_t b = 0; b < S->n_buses; ++b) send_bus(S, b, 0);
+}
+
+/* Overruns in a row: FAULT on every axis after overrun_fault_after of them. */
+static int count_overrun(srt_servo *S, const srt_tick_timing *tm)
+{
+    if (!tm->overrun) {
+        S->overrun_streak = 0;
+        return 0;
+    }
+    ++S->overrun_streak;
+    if (!S->overrun_fault_after || S->overrun_streak < (uint32_t)S->overrun_fault_after)
+        return 0;
+    for (int32_t i = 0; i < S->n_axes; ++i) latch(S, i, SRT_FAULT_OVERRUN, -1);
+    return 1;
+}
+
+int srt_servo_cycle(srt_servo *S, const srt_tick_timing *tm)
+{
+    if (!S || !tm) return SRT_E_ARG;
+    const int64_t start = srt_rt_now_ns();
+    const double t = (double)tm->index * S->period_s;
+    ++S->cycles;
+    S->tick_cycle = S->cycles;
+    const int ahead = S->ahead_ready && S->ahead_index == tm->index;
+    if (!ahead) S->rpdos_sent = 0;   /* a skipped deadline's: this tick's go out */
+    if (S->ahead_ready && !ahead) {
+        /* computed for a deadline that was skipped: its TPDOs are the newest, as fresh for
+         * this tick as they would have been without computing ahead */
+        for (int32_t i = 0; i < S->n_axes; ++i) S->got[i] |= S->ahead_got[i];
+    }
+    S->ahead_ready = 0;
+    if (ahead) {
+        /* computed by srt_servo_prepare: only an overrun run can still stop it (its RPDOs
+         * go again, with no torque, before the SYNC); what comes in meanwhile (a late TPDO,
+         * an EMCY) is read after the SYNC, by the next tick, by its arrival time */
+        ++S->ahead_ticks;
+        if (count_overrun(S, tm)) {
+            fault_groups(S);
+            S->rpdos_sent = 0;
+        }
+    } else {
+        apply_commands(S);
+        count_overrun(S, tm);
+        receive(S, start + S->wait_ns, 0);
+        compute(S, t);
+    }
+    for (int32_t b = 0; b < S->n_buses; ++b)
+        send_bus(S, b, 0, S->rpdos_sent & (1u << b) ? SEND_SYNC : SEND_RPDOS | SEND_SYNC);
+    S->rpdos_sent = 0;
     const int64_t done = srt_rt_now_ns();
     const int64_t sync_ns = done - tm->deadline_ns;
     srt_hist_add(&S->sync_hist, sync_ns);
@@ -705,6 +809,27 @@ int srt_servo_cycle(srt_servo *S, const srt_tick_timing *tm)
     record(S, tm, sync_ns);
     publish(S, tm, t, sync_ns, srt_rt_now_ns() - start);
     return SRT_OK;
+}
+
+int srt_servo_prepare(srt_servo *S, uint64_t index, int64_t deadline_ns)
+{
+    if (!S) return SRT_E_ARG;
+    S->ahead_ready = 0;
+    if (S->ahead_ns <= 0) return 0;
+    S->tick_cycle = S->cycles + 1;
+    apply_commands(S);
+    receive(S, deadline_ns - S->ahead_ns, 1);
+    if (waiting_for(S, 0)) return 0;     /* the cycle reads on and decides at the deadline */
+    memcpy(S->ahead_got, S->got, sizeof S->got);
+    compute(S, (double)index * S->period_s);
+    S->ahead_index = index;
+    S->ahead_ready = 1;
+    for (int32_t b = 0; b < S->n_buses; ++b)
+        if (rpdos_ahead(S, b)) {
+            send_bus(S, b, 0, SEND_RPDOS);
+            S->rpdos_sent |= 1u << b;
+        }
+    return 1;
 }
 
 /* ------------------------------------------------------------------------------ the thread */
@@ -731,9 +856,10 @@ static void *servo_main(void *arg)
             break;
         }
         srt_servo_cycle(S, &tm);
+        srt_servo_prepare(S, tm.index + 1, tm.deadline_ns + S->loop.period_ns);
     }
     /* the last frames: no torque, shutdown, to every axis */
-    for (int32_t b = 0; b < S->n_buses; ++b) send_bus(S, b, 1);
+    for (int32_t b = 0; b < S->n_buses; ++b) send_bus(S, b, 1, SEND_RPDOS | SEND_SYNC);
     srt_rtloop_finish(&S->loop, 0);
     __atomic_store_n(&S->running, 0, __ATOMIC_RELEASE);
     publish(S, &tm, (double)tm.index * S->period_s, S->status.sync_out_ns, 0);

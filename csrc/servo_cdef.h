@@ -13,8 +13,17 @@
  *   4. faults: an axis whose guard tripped, or on which a fault command or an overrun run
  *      landed, is latched in FAULT with its reason, and so is every axis of its fault group,
  *      in this same cycle: zero torque and the shutdown controlword go out now;
- *   5. per bus the RPDOs of its axes (controlword u16, target torque i16 per mille), then SYNC;
+ *   5. per bus the RPDOs of its axes (controlword u16, target torque i16 per mille), then SYNC
+ *      (only SYNC where the RPDOs went out with the tick computed ahead);
  *   6. telemetry samples (one per axis) and the status block (seqlock) are published.
+ * Computed ahead (srt_servo_prepare; the thread calls it right after each cycle): steps 1-4
+ * of the next tick run as soon as the TPDOs answering this SYNC are in, and the RPDOs of a
+ * bus whose axes take synchronous RPDOs only (srt_canio_set_sync) go out then: the drive
+ * applies the last one it got before the SYNC (CiA 301). At the next deadline only SYNC and
+ * step 6 are left. The same measurement feeds the same
+ * tick as in the order above; what changes is when: a command or a non-cyclic frame that
+ * comes after the tick was computed counts in the tick after it. If the TPDOs are not all in
+ * by the next deadline - ahead_ns, or a deadline was skipped, the cycle runs steps 1-6 itself.
  *
  * Ownership: the caller allocates the srt_servo (ffi.new), the srt_axis and srt_canio of each
  * axis, and keeps them alive until srt_servo_stop returned. The segment queue of each axis has
@@ -120,7 +129,8 @@ typedef struct srt_servo_bus {
     uint64_t dropped;       /* records that are not classic frames */
     uint64_t send_errors;
     int32_t last_errno;
-    int32_t _pad;
+    int32_t sync_pending;   /* a SYNC went out that no received frame was weighed against yet */
+    int64_t sync_rt_ns;     /* CLOCK_REALTIME just before it went out (SO_TIMESTAMPNS' clock) */
 } srt_servo_bus;
 
 typedef struct srt_servo_axis {
@@ -209,6 +219,7 @@ typedef struct srt_servo_status {
     int64_t latency_ns;     /* wake latency of the last cycle */
     int64_t sync_out_ns;    /* last SYNC sent, ns after the deadline */
     int64_t work_ns;        /* wake to status of the last cycle */
+    uint64_t ahead_ticks;   /* cycles that sent a tick computed ahead (srt_servo_prepare) */
     uint64_t tel_lost;      /* samples the reader did not take in time */
     uint64_t frames_lost;
     uint64_t frames_rx;     /* non-cyclic frames received */
@@ -294,6 +305,16 @@ typedef struct srt_servo {
     int64_t *buf_sync;      /* optional per-tick SYNC-out samples (ns after the deadline) */
     uint64_t buf_cap;
     uint64_t thread;        /* pthread_t */
+    int64_t ahead_ns;       /* srt_servo_prepare waits for TPDOs until deadline - ahead_ns
+                             * (0: no tick computed ahead); srt_servo_init: period / 2 */
+    int32_t ahead_ready;    /* the tick of ahead_index is computed, its frames not sent */
+    uint64_t ahead_index;
+    uint64_t ahead_ticks;
+    uint64_t tick_cycle;    /* the cycle the tick being computed belongs to (fault_tick) */
+    uint32_t got[16];       /* TPDOs read for the next tick (bit i: TPDO i+1), per axis */
+    uint32_t ahead_got[16]; /* the TPDOs the tick computed ahead was computed from */
+    uint32_t rpdos_sent;    /* bit b: bus b's RPDOs of the tick computed ahead went out with it */
+    int32_t bus_err[8];     /* a receive error on the bus since the last tick (errno) */
 } srt_servo;
 
 /* Zero *S; period_s > 0; policy SRT_OVERRUN_SKIP or _CATCHUP. */
@@ -312,6 +333,9 @@ int srt_servo_axis_set_stop(srt_servo *S, int32_t i, double acc, double jerk, do
 /* Thread settings (before srt_servo_start): wait_ns as srt_canio's. */
 int srt_servo_set_rt(srt_servo *S, int32_t priority, int32_t cpu, int32_t mlock,
                      int32_t overrun_fault_after, int64_t wait_ns);
+/* Computing ahead (before srt_servo_start): ahead_ns 0 turns it off, else 0 < ahead_ns <
+ * period (see srt_servo_prepare). */
+int srt_servo_set_ahead(srt_servo *S, int64_t ahead_ns);
 /* Optional per-tick SYNC-out samples (ring of cap entries at (cycle - 1) % cap). */
 int srt_servo_set_buffers(srt_servo *S, int64_t *sync_out, uint64_t cap);
 
@@ -338,6 +362,12 @@ uint32_t srt_servo_read_frames(srt_servo *S, srt_servo_frame *out, uint32_t cap)
 /* One cycle at the deadline `timing` gives (what the thread runs after each wait; tests call
  * it directly, with no thread). Returns SRT_OK or SRT_E_ARG. */
 int srt_servo_cycle(srt_servo *S, const srt_tick_timing *timing);
+/* Compute the tick of deadline `index` (at deadline_ns) ahead: drain the buses, wait until
+ * every axis that has answered before has its TPDOs of the last SYNC or deadline_ns -
+ * ahead_ns has come, then steps 1-4. The srt_servo_cycle of that index then only sends and
+ * publishes. Returns 1 if the tick is computed, 0 if not (a TPDO1 still owed, or ahead_ns
+ * 0: the cycle computes it), SRT_E_ARG. */
+int srt_servo_prepare(srt_servo *S, uint64_t index, int64_t deadline_ns);
 
 /* The stop the servo thread plans: a septic from `from` (q, v, a, j at t0) to rest at
  * q_f = q + v*T/2 + a*T^2/10 (clamped to [q_min, q_max]) over

@@ -3,7 +3,8 @@
 #   servo-rt bench loop    bare C loop vs the C servo thread (idle, beside a GIL hog) vs cyclictest
 #   servo-rt bench daemon  the real daemon while a client streams waypoints and polls
 #                          status, GIL hog off and on, beside the bare loop and cyclictest
-#                          (root: private netns); the same for the 6-joint arm (--robot)
+#                          (root: private netns), computing ahead and (path 'deadline')
+#                          not; the same for the 6-joint arm (--robot)
 #   servo-rt soak          random moves, requests and injected faults, checked after each
 #                          (SERVO_RT_CI_SOAK_S, default 600 s; report out/soak/soak.json;
 #                          root: private netns); a failed check makes the status non-zero
@@ -23,7 +24,7 @@ $PY -m servo_rt.cli.main bench loop --duration "$S" -q --json "$OUT/loop-jitter.
 echo
 echo "== servo-rt bench daemon (${S} s streaming) =="
 if [ "$(id -u)" = 0 ]; then
-    $PY -m servo_rt.cli.main bench daemon --duration "$S" --idle 2 -q \
+    $PY -m servo_rt.cli.main bench daemon --duration "$S" --idle 2 -q --path socket,deadline \
         --json "$OUT/daemon-jitter.json" --plot "$OUT/daemon-jitter.png" || rc=1
     echo
     echo "== servo-rt bench daemon --robot (6 axes on 3 buses at 1 ms, ${S} s streaming) =="

@@ -365,9 +365,13 @@ def test_the_c_thread_keeps_ticking_while_python_holds_the_gil() -> None:
     st = servo.status()
     sent = [int(servo.cdata.bus[b].frames_out) + int(servo.cdata.bus[b].send_errors)
             for b in (0, 1)]
-    # every cycle tried one RPDO and one SYNC per bus (+ the final shutdown pair); the test
-    # reads nothing back, so the socket buffer may refuse some (counted as send errors)
-    assert sent[0] == sent[1] == 2 * (int(st.cycles) + 1)
+    # every cycle tried one RPDO and one SYNC per bus (+ the final shutdown pair); an RPDO
+    # computed ahead for a deadline that was skipped, or that the stop came before, went out
+    # too; the test reads nothing back, so the socket buffer may refuse some (send errors)
+    extra = sent[0] - 2 * (int(st.cycles) + 1)
+    assert sent[0] == sent[1] and 0 <= extra <= int(st.missed) + 1
+    # no TPDO is owed: every tick was computed ahead, but the first and those after a skip
+    assert st.ahead_ticks >= st.cycles - 1 - st.missed
     for p in pairs:
         p.close()
     assert math.isfinite(servo.latency("wake").p99_us)

@@ -89,11 +89,12 @@ def stall_tolerant(cfg: Any) -> Any:
 def serve(config: str | None, socket_path: str, samples_path: str, record_ticks: int,
           priority: int | None = None, cpu: int | None = None,
           switch_interval_s: float | None = None, control_priority: int = 0,
-          fast: bool | None = None, gil_hog: bool = False) -> int:
+          fast: bool | None = None, gil_hog: bool = False, ahead: bool | None = None) -> int:
     """``servo-rt run`` (:func:`~servo_rt.daemon.runtime.run_daemon`) with per-cycle timing
     samples of the servo thread, saved to ``samples_path`` (.npz) on exit. With ``gil_hog`` a
     Python thread of the daemon's process holds the GIL for 50 ms once a second
-    (:func:`~servo_rt.bench.loop_jitter.gil_hog`); the intervals are saved too."""
+    (:func:`~servo_rt.bench.loop_jitter.gil_hog`); the intervals are saved too. ``ahead``
+    overrides the configuration's ``[loop] compute_ahead``."""
     import logging
 
     from servo_rt.bench.loop_jitter import gil_hog as hold_gil
@@ -115,6 +116,8 @@ def serve(config: str | None, socket_path: str, samples_path: str, record_ticks:
         loop = replace(loop, cpu=cpu)
     if switch_interval_s is not None:
         loop = replace(loop, switch_interval_s=switch_interval_s)
+    if ahead is not None:
+        loop = replace(loop, compute_ahead=ahead)
     cfg = replace(cfg, loop=loop, control=replace(cfg.control, socket=socket_path),
                   telemetry=replace(cfg.telemetry, file=""))
     hogs: list[tuple[int, int]] = []
@@ -625,7 +628,7 @@ def _daemon_phase(work: Path, config: str | None, period_s: float, duration_s: f
                   status_hz: float, append_dt: float, switch_interval_s: float | None,
                   control_priority: int, say: Callable[[str], None],
                   fast: bool | None = None, hog: bool = False,
-                  plant_config: str | None = None
+                  plant_config: str | None = None, ahead: bool | None = None
                   ) -> tuple[dict[str, Any], ClientLog, int, int, int]:
     """Plant + daemon + client; the daemon's samples and the tick windows."""
     from servo_rt.daemon.client import ControlClient
@@ -636,7 +639,8 @@ def _daemon_phase(work: Path, config: str | None, period_s: float, duration_s: f
     if abs(cfg.loop.period_s - period_s) > 1e-12:
         raise InputError(f"{cfg_path}: [loop].period_s = {cfg.loop.period_s:g} s, but the "
                          f"benchmark runs at --period {period_s:g} s")
-    tag = {None: "auto", True: "socket", False: "transport"}[fast] + ("-hog" if hog else "")
+    tag = {None: "auto", True: "socket", False: "transport"}[fast] + ("-hog" if hog else "") \
+        + ("-deadline" if ahead is False else "")
     sock = str(work / f"{tag}-{SOCKET_NAME}")
     samples = work / f"daemon-samples-{tag}.npz"
     record = int((idle_s + duration_s + 60.0) / period_s)
@@ -647,7 +651,8 @@ def _daemon_phase(work: Path, config: str | None, period_s: float, duration_s: f
     daemon_cmd = [py, "-m", "servo_rt.bench.daemon_jitter", "serve", "--config", cfg_path,
                   "--socket", sock, "--samples", str(samples), "--record", str(record),
                   "--priority", str(priority), "--cpu", str(cpu),
-                  "--fast", {None: "auto", True: "1", False: "0"}[fast]]
+                  "--fast", {None: "auto", True: "1", False: "0"}[fast],
+                  "--ahead", {None: "config", True: "1", False: "0"}[ahead]]
     if switch_interval_s is not None:
         daemon_cmd += ["--switch-interval", repr(switch_interval_s)]
     if control_priority:
@@ -732,10 +737,14 @@ def _activity(dl: np.ndarray, log: ClientLog) -> dict[str, np.ndarray]:
     return {"append": app, "status": st & ~app, "quiet": ~(app | st)}
 
 
-PATHS = {"socket": True, "transport": False}
-"""--path names: the servo thread on the bus's own socket, or through the Python transport."""
+PATHS = {"socket": True, "transport": False, "deadline": True}
+"""--path names: the servo thread on the bus's own socket, or through the Python transport;
+"deadline": on the socket, every tick read, computed and sent at its deadline (``[loop]
+compute_ahead = false``), the baseline of computing ahead."""
+AHEAD = {"socket": None, "transport": None, "deadline": False}
 ALIASES = {"fast": "socket", "c": "socket", "python": "transport"}
-LABEL = {"socket": "servo thread", "transport": "servo thr. via transport"}
+LABEL = {"socket": "servo thread", "transport": "servo thr. via transport",
+         "deadline": "servo thr. at deadline"}
 
 
 def run_session(period_s: float = 0.0005, duration_s: float = 30.0, *,
@@ -758,9 +767,9 @@ def run_session(period_s: float = 0.0005, duration_s: float = 30.0, *,
     paths = [ALIASES.get(name, name) for name in paths]
     for name in paths:
         if name not in PATHS:
-            raise InputError(f"--path: unknown {name!r} (socket, transport)")
+            raise InputError(f"--path: unknown {name!r} (socket, transport, deadline)")
     if not paths:
-        raise InputError("--path: give at least one of socket, transport")
+        raise InputError("--path: give at least one of socket, transport, deadline")
     if not hog:
         raise InputError("hog: give at least one of off, on")
     say = progress or (lambda s: None)
@@ -786,7 +795,7 @@ def run_session(period_s: float = 0.0005, duration_s: float = 30.0, *,
                             work, config, period_s, duration_s, idle_s, priority, cpu,
                             plant_priority, status_hz, append_dt, switch_interval_s,
                             control_priority, say, fast=PATHS[name], hog=hog_on,
-                            plant_config=plant_config)))
+                            plant_config=plant_config, ahead=AHEAD[name])))
                 continue
             say(f"{phase}: bare C loop ({n_half} ticks)")
             bare_parts.append(run_bare(period_s, n_half, rt))
@@ -868,7 +877,11 @@ def _daemon_rows(label: str, data: dict[str, Any], log: ClientLog, idle0: int, t
     in_hog = _inside(dl, [tuple(x) for x in data["hogs"]] if "hogs" in data else [],
                      pad_ns=round(period_s * 1e9))
     short = label.replace("servo thread", "thread")
-    extra = [Row(f"{short}: work", _stats(wk), note="wake -> status published, I/O included")]
+    extra = [Row(f"{short}: work", _stats(wk),
+                 note="wake -> next wait: I/O, the wait for the TPDOs of a tick computed ahead"),
+             Row(f"{short}: SYNC out - start", _stats(sync_all - start),
+                 note="the thread's own part of SYNC out: what it does between its wake-up "
+                      "and the SYNC")]
     late_hog = int((sync_all[in_hog] > period_s * 1e9).sum())
     late_else = int((sync_all[~in_hog] > period_s * 1e9).sum())
     if in_hog.any():
@@ -958,10 +971,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     s.add_argument("--control-priority", type=int, default=0)
     s.add_argument("--fast", choices=("0", "1", "auto"), default="auto")
     s.add_argument("--gil-hog", action="store_true")
+    s.add_argument("--ahead", choices=("0", "1", "config"), default="config")
     a = ap.parse_args(argv)
     return serve(a.config, a.socket, a.samples, a.record, a.priority, a.cpu, a.switch_interval,
                  a.control_priority, fast={"0": False, "1": True, "auto": None}[a.fast],
-                 gil_hog=a.gil_hog)
+                 gil_hog=a.gil_hog, ahead={"0": False, "1": True, "config": None}[a.ahead])
 
 
 if __name__ == "__main__":

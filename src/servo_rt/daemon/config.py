@@ -64,6 +64,7 @@ class LoopSection:
     switch_interval_s: float = 2e-5     # sys.setswitchinterval while the loop runs; 0: keep
     feedback_timeout_ticks: int = 3     # ticks without a TPDO before FAULT (feedback lost)
     tpdo_wait: float = 0.3              # periods a tick waits for a TPDO that is not in yet
+    compute_ahead: bool = True          # compute a tick once its TPDOs are in, send at its deadline
     exchange: str = "auto"              # cyclic CAN exchange: "c" (one C call per tick),
                                         # "python", or "auto" (C where the bus allows it)
 
@@ -453,6 +454,7 @@ def _loop(t: _Table | None) -> LoopSection:
         feedback_timeout_ticks=t.integer("feedback_timeout_ticks", d.feedback_timeout_ticks,
                                          ge=1, le=10_000),
         tpdo_wait=t.number("tpdo_wait", d.tpdo_wait, ge=0.0, le=100.0),
+        compute_ahead=t.boolean("compute_ahead", d.compute_ahead),
         exchange=t.string("exchange", d.exchange, choices=EXCHANGES),
     )
     if 0 < s.switch_interval_s < 1e-6:

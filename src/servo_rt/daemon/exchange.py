@@ -121,6 +121,11 @@ class PdoExchange:
                                          lib.SRT_CAN_R_ZERO)
             check("srt_canio_add_rpdo", lib.srt_canio_add_rpdo(
                 self.io, spec.cob("rpdo", i + 1, node_id), len(types), types, fields))
+        # what the servo thread may do ahead of the SYNC: wait for the TPDOs sent after every
+        # SYNC, send synchronous RPDOs (the drive applies the last one at the SYNC)
+        tpdo_mask = sum(1 << i for i, spec in enumerate(plan.tpdos) if spec.every == 1)
+        check("srt_canio_set_sync", lib.srt_canio_set_sync(
+            self.io, tpdo_mask, 1 if all(spec.every <= 240 for spec in plan.rpdos) else 0))
         rpdo1_cob = plan.rpdos[0].cob("rpdo", 1, node_id)
         lim = limits
         check("srt_canio_configure", lib.srt_canio_configure(

@@ -422,7 +422,8 @@ class Daemon:
         servo = self.servo = ServoThread(ServoSettings(
             period_s=lp.period_s, overrun=lp.overrun, rt_priority=lp.rt_priority, cpu=lp.cpu,
             mlockall=lp.mlockall, overrun_fault_after=lp.overrun_fault_after,
-            tpdo_wait_s=lp.tpdo_wait * lp.period_s, record=self.record_timing))
+            tpdo_wait_s=lp.tpdo_wait * lp.period_s, compute_ahead=lp.compute_ahead,
+            record=self.record_timing))
         for b in self.cfg.buses:
             ep = self.endpoints[b.name] = bus_endpoint(self.buses[b.name], lp.exchange,
                                                        self.cfg.source, self._fast)

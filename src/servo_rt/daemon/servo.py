@@ -66,6 +66,7 @@ class ServoSettings:
     mlockall: bool = False
     overrun_fault_after: int = 0     # overruns in a row before FAULT (0: never)
     tpdo_wait_s: float = 0.0         # longest wait for a late TPDO1 in a cycle (s)
+    compute_ahead: bool = True       # the thread computes each tick once its TPDOs are in
     record: int = 0                  # per-tick SYNC-out samples kept (benchmarks)
 
 
@@ -123,6 +124,8 @@ class ServoThread:
         check("srt_servo_set_rt", lib.srt_servo_set_rt(
             self._c, int(s.rt_priority), int(s.cpu), 1 if s.mlockall else 0,
             int(s.overrun_fault_after), round(s.tpdo_wait_s * 1e9)))
+        check("srt_servo_set_ahead", lib.srt_servo_set_ahead(
+            self._c, round(self.period_s * 1e9) // 2 if s.compute_ahead else 0))
         # per-cycle samples (benchmarks): the loop's wake/start/cycle/work and the SYNC out,
         # ns, in rings of `record` entries (RtLoop.samples / ring_in_order give tick order)
         self.buffers = {name: np.zeros(int(s.record), np.int64)
