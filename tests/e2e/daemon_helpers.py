@@ -143,7 +143,8 @@ class Rig:
         self._files.append(out)
         self.plant = self.ns.popen([SERVO_RT, "plant", "--interface", self.interface,
                                     "--channel", self.channel, "--config", str(PLANT_CFG),
-                                    "--log", str(self.drive_log), "--rt-priority", "70"],
+                                    "--log", str(self.drive_log), "--rt-priority", "70",
+                                    "--verbose"],   # plant.out: its counters at the end
                                    stdout=out, stderr=subprocess.STDOUT)
 
     def start_daemon(self) -> None:

@@ -15,6 +15,7 @@ SYNC, TPDO1 answering them, no EMCY. Kept in ``<repo>/out/hil/fastpath-vm/`` and
 from __future__ import annotations
 
 import itertools
+import re
 from collections import Counter
 from pathlib import Path
 
@@ -65,8 +66,15 @@ def test_daemon_move_with_the_c_fast_path_over_vcan0(tmp_path: Path) -> None:
     # loses a drive's burst of three TPDOs more often than a lone SYNC (one CI run: 1 SYNC,
     # 3 TPDO1 and 11 TPDO2 of 3144), so up to 1 % of the steps more for those
     slack = dropped + len(rows) // 100
-    assert count[0x201] >= count[0x080] - 3 - dropped   # RPDO1 before every SYNC of the loop
     assert count[0x181] >= count[0x080] - 1 - slack     # TPDO1 answers every SYNC
+    # RPDO1 before every SYNC of the loop: the drive's own count (a tick computed ahead sends
+    # its RPDO right behind the drive's TPDOs, a burst candump loses more of than lone frames)
+    stats = re.search(r"stopped: DriveStats\((.*)\)", (out / "run" / "plant.out").read_text())
+    assert stats, "the plant's counters (servo-rt plant --verbose)"
+    drive = dict(kv.split("=") for kv in stats.group(1).split(", "))
+    assert int(drive["rpdo_missed"]) == 0, drive
+    assert int(drive["rpdo_received"]) >= int(drive["syncs"]) - 1, drive
+    assert count[0x201] > len(rows) // 4, (count[0x201], len(rows))
     # and the daemon's own count, no recorder in between: a TPDO for 99 % of its cycles
     assert st["bus"]["incomplete"] <= st["bus"]["cycles"] // 100, st["bus"]
     counters = [d[0] for cob, d in frames if cob == 0x080]
