@@ -82,6 +82,13 @@ class Rig:
         early = self.prepare() if self.ahead else []
         return early, self.cycle()
 
+    def enable(self) -> None:
+        """Enable, three ticks to OPERATION ENABLED."""
+        self.servo.post("enable")
+        for sw in (SW_RTSO, SW_OE, SW_OE):
+            self.answer(sw)
+            self.tick()
+
     def close(self) -> None:
         self.pair.close()
 
@@ -158,10 +165,7 @@ def test_a_tpdo1_that_comes_after_the_wait_is_read_at_the_deadline() -> None:
     the answer that came meanwhile as fresh (no stale tick)."""
     rig = Rig(ahead=True)
     try:
-        rig.servo.post("enable")
-        for sw in (SW_RTSO, SW_OE, SW_OE):
-            rig.answer(sw)
-            rig.tick()
+        rig.enable()
         rig.pair.put(TPDO2, tpdo2(0, 0))                # TPDO1 late
         assert rig.prepare() == [] and rig.prepared[-1] == 0
         rig.pair.put(TPDO1, tpdo1(SW_OE, 25))
@@ -177,10 +181,7 @@ def test_a_tpdo1_that_comes_after_the_wait_is_read_at_the_deadline() -> None:
 def test_a_skipped_deadline_is_computed_again_on_the_same_fresh_answer() -> None:
     rig = Rig(ahead=True)
     try:
-        rig.servo.post("enable")
-        for sw in (SW_RTSO, SW_OE, SW_OE):
-            rig.answer(sw)
-            rig.tick()
+        rig.enable()
         rig.answer(SW_OE, 40)
         early = rig.prepare()                           # for deadline k ...
         assert [c for c, _ in early] == [0x200 + NODE]
@@ -198,10 +199,7 @@ def test_a_skipped_deadline_is_computed_again_on_the_same_fresh_answer() -> None
 def test_an_overrun_fault_on_a_tick_computed_ahead_sends_no_torque_before_the_sync() -> None:
     rig = Rig(ahead=True, overrun_fault_after=1, following_error_rad=1.0)
     try:
-        rig.servo.post("enable")
-        for sw in (SW_RTSO, SW_OE, SW_OE):
-            rig.answer(sw)
-            rig.tick()
+        rig.enable()
         rig.answer(SW_OE, 2000)                         # off the hold: a torque to send
         early = rig.prepare()
         tq = int.from_bytes(early[0][1][2:4], "little", signed=True)
