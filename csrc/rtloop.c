@@ -86,6 +86,7 @@ static void clear_stats(srt_rtloop *L)
     L->last_start_ns = 0;
     L->last_deadline_ns = 0;
     L->sleep_errors = 0;
+    L->early_late = 0;
 }
 
 int srt_rtloop_init(srt_rtloop *L, int64_t period_ns, int32_t policy, int64_t bin_ns)
@@ -145,6 +146,23 @@ static void record_prev(srt_rtloop *L, int64_t prev_start_ns, int64_t entry_ns)
     }
 }
 
+int srt_rtloop_set_wake_early(srt_rtloop *L, int64_t wake_early_ns)
+{
+    if (!L || wake_early_ns < 0 || wake_early_ns >= L->period_ns / 2) return SRT_E_ARG;
+    L->wake_early_ns = wake_early_ns;
+    return SRT_OK;
+}
+
+/* A hint to the CPU inside a spin (lets the sibling hyperthread run). */
+static inline void spin_pause(void)
+{
+#if defined(__x86_64__) || defined(__i386__)
+    __builtin_ia32_pause();
+#elif defined(__aarch64__) || defined(__arm__)
+    __asm__ __volatile__("yield");
+#endif
+}
+
 int srt_rtloop_wait(srt_rtloop *L, int64_t prev_start_ns, srt_tick_timing *out)
 {
     if (!L || !L->running) return SRT_E_STATE;
@@ -169,16 +187,24 @@ int srt_rtloop_wait(srt_rtloop *L, int64_t prev_start_ns, srt_tick_timing *out)
         }
     }
 
-    struct timespec ts = { .tv_sec = deadline / NS_PER_S, .tv_nsec = deadline % NS_PER_S };
+    const int64_t until = deadline - L->wake_early_ns;
+    struct timespec ts = { .tv_sec = until / NS_PER_S, .tv_nsec = until % NS_PER_S };
     int rc;
     do {
         rc = clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, &ts, NULL);
     } while (rc == EINTR);
-    const int64_t wake = srt_rt_now_ns();
+    int64_t wake = srt_rt_now_ns();
     if (rc != 0) {
         ++L->sleep_errors;
         errno = rc;
         return SRT_E_SYS;
+    }
+    if (L->wake_early_ns > 0) {
+        if (wake > deadline) ++L->early_late;
+        while (wake < deadline) {
+            spin_pause();
+            wake = srt_rt_now_ns();
+        }
     }
 
     const int64_t lat = wake - deadline;

@@ -63,6 +63,9 @@ typedef struct srt_rtloop {
     int64_t last_deadline_ns;
     int32_t sleep_errors;   /* clock_nanosleep failures other than EINTR */
     int32_t _pad;
+    int64_t wake_early_ns;  /* sleep to D_k - wake_early_ns, then spin on the clock to D_k
+                             * (0: sleep to D_k); srt_rtloop_set_wake_early */
+    uint64_t early_late;    /* waits whose early wake-up still came after D_k (no spin) */
     srt_hist wake;          /* wake latency */
     srt_hist start;         /* start latency */
     srt_hist cycle;         /* start-to-start time */
@@ -83,7 +86,13 @@ int srt_rtloop_init(srt_rtloop *L, int64_t period_ns, int32_t policy, int64_t bi
 /* Attach sample arrays (any may be NULL; cap 0 detaches). Call before srt_rtloop_start. */
 int srt_rtloop_set_buffers(srt_rtloop *L, int64_t *wake, int64_t *start, int64_t *cycle,
                            int64_t *work, uint64_t cap);
-/* Clear counters and histograms (keeps period, policy, buffers) and set D_0 = now + period. */
+/* Wake wake_early_ns before each deadline and spin (reading CLOCK_MONOTONIC) until it has
+ * come: the tick then starts within the clock's resolution of D_k unless the early wake-up
+ * itself was later than wake_early_ns, at the cost of that much CPU per period.
+ * 0 <= wake_early_ns < period_ns / 2, else SRT_E_ARG. Call before srt_rtloop_start. */
+int srt_rtloop_set_wake_early(srt_rtloop *L, int64_t wake_early_ns);
+/* Clear counters and histograms (keeps period, policy, buffers, wake_early_ns) and set
+ * D_0 = now + period. */
 int srt_rtloop_start(srt_rtloop *L);
 /* Sleep until the next deadline (clock_nanosleep, TIMER_ABSTIME, EINTR retried), record its wake
  * latency, apply the overrun policy and fill *out (may be NULL).

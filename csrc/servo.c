@@ -628,6 +628,7 @@ static void publish(srt_servo *S, const srt_tick_timing *tm, double t, int64_t s
     st->sync_out_ns = sync_ns;
     st->work_ns = work_ns;
     st->ahead_ticks = S->ahead_ticks;
+    st->early_late = S->loop.early_late;
     st->tel_lost = S->tel_lost;
     st->frames_lost = S->frames_lost;
     st->frames_rx = S->frames_rx;

@@ -220,6 +220,7 @@ typedef struct srt_servo_status {
     int64_t sync_out_ns;    /* last SYNC sent, ns after the deadline */
     int64_t work_ns;        /* wake to status of the last cycle */
     uint64_t ahead_ticks;   /* cycles that sent a tick computed ahead (srt_servo_prepare) */
+    uint64_t early_late;    /* cycles whose early wake-up came after the deadline (loop) */
     uint64_t tel_lost;      /* samples the reader did not take in time */
     uint64_t frames_lost;
     uint64_t frames_rx;     /* non-cyclic frames received */

@@ -24,7 +24,7 @@ $PY -m servo_rt.cli.main bench loop --duration "$S" -q --json "$OUT/loop-jitter.
 echo
 echo "== servo-rt bench daemon (${S} s streaming) =="
 if [ "$(id -u)" = 0 ]; then
-    $PY -m servo_rt.cli.main bench daemon --duration "$S" --idle 2 -q --path socket,deadline \
+    $PY -m servo_rt.cli.main bench daemon --duration "$S" --idle 2 -q --path socket,sleep,deadline \
         --json "$OUT/daemon-jitter.json" --plot "$OUT/daemon-jitter.png" || rc=1
     echo
     echo "== servo-rt bench daemon --robot (6 axes on 3 buses at 1 ms, ${S} s streaming) =="

@@ -32,6 +32,7 @@ def test_example_loads_with_units_and_sides():
     assert ax.counts_to_rad(ax.encoder.counts_per_rev) == pytest.approx(2 * math.pi)
     assert ax.rad_to_counts(2 * math.pi) == pytest.approx(ax.encoder.counts_per_rev)
     assert ax.feedforward.model == "physical"
+    assert cfg.loop.wake_early_us == 50.0
 
 
 def test_defaults_when_optional_tables_are_missing(doc):
@@ -39,6 +40,7 @@ def test_defaults_when_optional_tables_are_missing(doc):
         del doc[key]
     cfg = parse_config(doc, "axis.toml")
     assert cfg.loop.period_s == 0.0005 and cfg.control.socket == "/run/servo-rt/control.sock"
+    assert cfg.loop.wake_early_us == 0.0          # sleeps to the deadline unless asked
 
 
 def test_the_brief_example_message(doc):
@@ -53,6 +55,8 @@ def test_the_brief_example_message(doc):
     (("loop", "rt_priority"), 100, "axis.toml: loop.rt_priority: must be <= 99"),
     (("loop", "mlockall"), 1, "axis.toml: loop.mlockall: expected true or false"),
     (("loop", "feedback_timeout_ticks"), True, "loop.feedback_timeout_ticks: expected an integer"),
+    (("loop", "wake_early_us"), -1, "axis.toml: loop.wake_early_us: must be >= 0"),
+    (("loop", "wake_early_us"), 250, "loop.wake_early_us: must be less than half the period"),
     (("control", "mode"), 0o666, "axis.toml: control.mode: must give others no access"),
     (("telemetry", "file"), "run.txt", "telemetry.file: must end in .npz or .csv"),
     (("bus", "bitrate"), 5, "axis.toml: bus.bitrate: must be >= 1000"),

@@ -82,6 +82,28 @@ def test_bare_loop_counts_and_wake_never_early():
     assert c.next_index == n + loop.missed
 
 
+def test_an_early_wake_up_spins_to_the_deadline():
+    """With wake_early_ns the loop sleeps to D_k - wake_early_ns and spins: a tick never
+    starts before its deadline, and the waits whose early wake-up came after D_k are counted
+    (fewer than all: the loop sleeps 0.4 ms less than it would)."""
+    n, early = 200, 400_000
+    loop = RtLoop(0.001, record=n)
+    c = loop.cdata
+    assert lib.srt_rtloop_set_wake_early(c, -1) == lib.SRT_E_ARG
+    assert lib.srt_rtloop_set_wake_early(c, 500_000) == lib.SRT_E_ARG     # >= period / 2
+    assert lib.srt_rtloop_set_wake_early(c, early) == 0
+    c.early_late = 7
+    loop.start()
+    assert c.wake_early_ns == early and c.early_late == 0
+    for _ in range(n):
+        loop.wait()
+        t = loop.timing
+        assert t.wake_ns >= t.deadline_ns and t.latency_ns == t.wake_ns - t.deadline_ns
+    loop.finish()
+    assert (loop.samples("wake") >= 0).all()
+    assert c.early_late < n
+
+
 def test_wait_before_start_is_a_state_error():
     loop = RtLoop(0.001)
     assert lib.srt_rtloop_wait(loop.cdata, 0, ffi.NULL) == lib.SRT_E_STATE

@@ -19,6 +19,7 @@ from hypothesis import strategies as st
 from servo_rt.cia402.statemachine import State, controlword_for
 from servo_rt.core import ffi, lib
 from servo_rt.daemon.servo import ServoSettings, ServoThread, fault_name, mode_name
+from servo_rt.errors import CoreError
 from servo_rt.planner import Waypoint, plan_septic
 
 from .test_canio import (
@@ -375,3 +376,13 @@ def test_the_c_thread_keeps_ticking_while_python_holds_the_gil() -> None:
     for p in pairs:
         p.close()
     assert math.isfinite(servo.latency("wake").p99_us)
+
+
+def test_the_early_wake_up_reaches_the_loop_and_the_snapshot() -> None:
+    servo = ServoThread(ServoSettings(period_s=0.0005, wake_early_s=50e-6))
+    assert servo.cdata.loop.wake_early_ns == 50_000
+    snap = servo.snapshot()
+    assert snap["wake_early_us"] == 50.0 and snap["wake_early_late"] == 0
+    assert ServoThread(ServoSettings(period_s=0.0005)).cdata.loop.wake_early_ns == 0
+    with pytest.raises(CoreError, match="wake_early"):
+        ServoThread(ServoSettings(period_s=0.0005, wake_early_s=250e-6))   # half the period

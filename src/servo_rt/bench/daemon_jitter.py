@@ -89,12 +89,14 @@ def stall_tolerant(cfg: Any) -> Any:
 def serve(config: str | None, socket_path: str, samples_path: str, record_ticks: int,
           priority: int | None = None, cpu: int | None = None,
           switch_interval_s: float | None = None, control_priority: int = 0,
-          fast: bool | None = None, gil_hog: bool = False, ahead: bool | None = None) -> int:
+          fast: bool | None = None, gil_hog: bool = False, ahead: bool | None = None,
+          wake_early_us: float | None = None) -> int:
     """``servo-rt run`` (:func:`~servo_rt.daemon.runtime.run_daemon`) with per-cycle timing
     samples of the servo thread, saved to ``samples_path`` (.npz) on exit. With ``gil_hog`` a
     Python thread of the daemon's process holds the GIL for 50 ms once a second
-    (:func:`~servo_rt.bench.loop_jitter.gil_hog`); the intervals are saved too. ``ahead``
-    overrides the configuration's ``[loop] compute_ahead``."""
+    (:func:`~servo_rt.bench.loop_jitter.gil_hog`); the intervals are saved too. ``ahead`` and
+    ``wake_early_us`` override the configuration's ``[loop] compute_ahead`` and
+    ``wake_early_us``."""
     import logging
 
     from servo_rt.bench.loop_jitter import gil_hog as hold_gil
@@ -118,6 +120,8 @@ def serve(config: str | None, socket_path: str, samples_path: str, record_ticks:
         loop = replace(loop, switch_interval_s=switch_interval_s)
     if ahead is not None:
         loop = replace(loop, compute_ahead=ahead)
+    if wake_early_us is not None:
+        loop = replace(loop, wake_early_us=wake_early_us)
     cfg = replace(cfg, loop=loop, control=replace(cfg.control, socket=socket_path),
                   telemetry=replace(cfg.telemetry, file=""))
     hogs: list[tuple[int, int]] = []
@@ -628,8 +632,8 @@ def _daemon_phase(work: Path, config: str | None, period_s: float, duration_s: f
                   status_hz: float, append_dt: float, switch_interval_s: float | None,
                   control_priority: int, say: Callable[[str], None],
                   fast: bool | None = None, hog: bool = False,
-                  plant_config: str | None = None, ahead: bool | None = None
-                  ) -> tuple[dict[str, Any], ClientLog, int, int, int]:
+                  plant_config: str | None = None, ahead: bool | None = None,
+                  wake_early_us: float | None = None) -> tuple[dict[str, Any], ClientLog, int, int, int]:
     """Plant + daemon + client; the daemon's samples and the tick windows."""
     from servo_rt.daemon.client import ControlClient
     from servo_rt.daemon.config import example_config_path, load_config
@@ -640,7 +644,8 @@ def _daemon_phase(work: Path, config: str | None, period_s: float, duration_s: f
         raise InputError(f"{cfg_path}: [loop].period_s = {cfg.loop.period_s:g} s, but the "
                          f"benchmark runs at --period {period_s:g} s")
     tag = {None: "auto", True: "socket", False: "transport"}[fast] + ("-hog" if hog else "") \
-        + ("-deadline" if ahead is False else "")
+        + ("-deadline" if ahead is False else "") \
+        + ("" if wake_early_us is None else f"-early{wake_early_us:g}")
     sock = str(work / f"{tag}-{SOCKET_NAME}")
     samples = work / f"daemon-samples-{tag}.npz"
     record = int((idle_s + duration_s + 60.0) / period_s)
@@ -653,6 +658,8 @@ def _daemon_phase(work: Path, config: str | None, period_s: float, duration_s: f
                   "--priority", str(priority), "--cpu", str(cpu),
                   "--fast", {None: "auto", True: "1", False: "0"}[fast],
                   "--ahead", {None: "config", True: "1", False: "0"}[ahead]]
+    if wake_early_us is not None:
+        daemon_cmd += ["--wake-early-us", repr(wake_early_us)]
     if switch_interval_s is not None:
         daemon_cmd += ["--switch-interval", repr(switch_interval_s)]
     if control_priority:
@@ -737,14 +744,16 @@ def _activity(dl: np.ndarray, log: ClientLog) -> dict[str, np.ndarray]:
     return {"append": app, "status": st & ~app, "quiet": ~(app | st)}
 
 
-PATHS = {"socket": True, "transport": False, "deadline": True}
+PATHS = {"socket": True, "transport": False, "deadline": True, "sleep": True}
 """--path names: the servo thread on the bus's own socket, or through the Python transport;
 "deadline": on the socket, every tick read, computed and sent at its deadline (``[loop]
-compute_ahead = false``), the baseline of computing ahead."""
-AHEAD = {"socket": None, "transport": None, "deadline": False}
+compute_ahead = false``), the baseline of computing ahead; "sleep": on the socket, sleeping
+to each deadline (``[loop] wake_early_us = 0``), the baseline of the early wake-up."""
+AHEAD = {"socket": None, "transport": None, "deadline": False, "sleep": None}
+WAKE_EARLY = {"socket": None, "transport": None, "deadline": None, "sleep": 0.0}
 ALIASES = {"fast": "socket", "c": "socket", "python": "transport"}
 LABEL = {"socket": "servo thread", "transport": "servo thr. via transport",
-         "deadline": "servo thr. at deadline"}
+         "deadline": "servo thr. at deadline", "sleep": "servo thr. no early wake"}
 
 
 def run_session(period_s: float = 0.0005, duration_s: float = 30.0, *,
@@ -767,9 +776,9 @@ def run_session(period_s: float = 0.0005, duration_s: float = 30.0, *,
     paths = [ALIASES.get(name, name) for name in paths]
     for name in paths:
         if name not in PATHS:
-            raise InputError(f"--path: unknown {name!r} (socket, transport, deadline)")
+            raise InputError(f"--path: unknown {name!r} (socket, transport, deadline, sleep)")
     if not paths:
-        raise InputError("--path: give at least one of socket, transport, deadline")
+        raise InputError("--path: give at least one of socket, transport, deadline, sleep")
     if not hog:
         raise InputError("hog: give at least one of off, on")
     say = progress or (lambda s: None)
@@ -795,7 +804,8 @@ def run_session(period_s: float = 0.0005, duration_s: float = 30.0, *,
                             work, config, period_s, duration_s, idle_s, priority, cpu,
                             plant_priority, status_hz, append_dt, switch_interval_s,
                             control_priority, say, fast=PATHS[name], hog=hog_on,
-                            plant_config=plant_config, ahead=AHEAD[name])))
+                            plant_config=plant_config, ahead=AHEAD[name],
+                            wake_early_us=WAKE_EARLY[name])))
                 continue
             say(f"{phase}: bare C loop ({n_half} ticks)")
             bare_parts.append(run_bare(period_s, n_half, rt))
@@ -972,10 +982,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     s.add_argument("--fast", choices=("0", "1", "auto"), default="auto")
     s.add_argument("--gil-hog", action="store_true")
     s.add_argument("--ahead", choices=("0", "1", "config"), default="config")
+    s.add_argument("--wake-early-us", type=float)
     a = ap.parse_args(argv)
     return serve(a.config, a.socket, a.samples, a.record, a.priority, a.cpu, a.switch_interval,
                  a.control_priority, fast={"0": False, "1": True, "auto": None}[a.fast],
-                 gil_hog=a.gil_hog, ahead={"0": False, "1": True, "config": None}[a.ahead])
+                 gil_hog=a.gil_hog, ahead={"0": False, "1": True, "config": None}[a.ahead],
+                 wake_early_us=a.wake_early_us)
 
 
 if __name__ == "__main__":

@@ -27,7 +27,7 @@ from servo_rt.inputs import (
     output_file,
 )
 
-PATHS = ("socket", "transport", "deadline", "fast", "python")  # the last two: old names
+PATHS = ("socket", "transport", "deadline", "sleep", "fast", "python")  # the last two: old names
 
 
 #: estimated bytes kept per loop tick and scenario (latency, work and cycle samples, int64,
@@ -160,9 +160,10 @@ def run_daemon(args: argparse.Namespace) -> int:
     for name in paths:
         if name not in PATHS:
             raise InputError(f"--path: unknown exchange {name!r}{did_you_mean(name, PATHS)} "
-                             f"(one of {', '.join(PATHS[:3])})")
+                             f"(one of {', '.join(PATHS[:4])})")
     if not paths:
-        raise InputError("--path: name at least one exchange (socket, transport, deadline)")
+        raise InputError("--path: name at least one exchange (socket, transport, deadline, "
+                         "sleep)")
     hogs = {"off": (False,), "on": (True,), "both": (False, True)}.get(args.gil_hog)
     if hogs is None:
         raise InputError(f"--gil-hog: {args.gil_hog!r}: one of off, on, both")
@@ -277,8 +278,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                          "SocketCAN and udp_multicast), 'transport' (the Python transport of "
                          "buses without a socket), 'deadline' (the socket, with every tick "
                          "read, computed and sent at its deadline: [loop] compute_ahead = "
-                         "false, the baseline of computing ahead); the goal is judged on the "
-                         "first (default socket)")
+                         "false, the baseline of computing ahead), 'sleep' (the socket, "
+                         "sleeping to each deadline: [loop] wake_early_us = 0, the baseline of "
+                         "the early wake-up); the goal is judged on the first (default socket)")
     dp.add_argument("--gil-hog", default="both",
                     help="the GIL-hog phase: 'off', 'on' or 'both' (one run without, then one "
                          "with; default both)")

@@ -65,6 +65,7 @@ class LoopSection:
     feedback_timeout_ticks: int = 3     # ticks without a TPDO before FAULT (feedback lost)
     tpdo_wait: float = 0.3              # periods a tick waits for a TPDO that is not in yet
     compute_ahead: bool = True          # compute a tick once its TPDOs are in, send at its deadline
+    wake_early_us: float = 0.0          # us, wake this long before each deadline and spin to it
     exchange: str = "auto"              # cyclic CAN exchange: "c" (one C call per tick),
                                         # "python", or "auto" (C where the bus allows it)
 
@@ -455,8 +456,12 @@ def _loop(t: _Table | None) -> LoopSection:
                                          ge=1, le=10_000),
         tpdo_wait=t.number("tpdo_wait", d.tpdo_wait, ge=0.0, le=100.0),
         compute_ahead=t.boolean("compute_ahead", d.compute_ahead),
+        wake_early_us=t.number("wake_early_us", d.wake_early_us, ge=0.0, le=1e6),
         exchange=t.string("exchange", d.exchange, choices=EXCHANGES),
     )
+    if s.wake_early_us * 1e-6 >= s.period_s / 2:
+        t.fail("wake_early_us", f"must be less than half the period ({s.period_s * 5e5:g} us), "
+                                f"got {s.wake_early_us:g}")
     if 0 < s.switch_interval_s < 1e-6:
         t.fail("switch_interval_s",
                f"must be 0 (keep Python's) or >= 1e-06 s, got {s.switch_interval_s:g}")

@@ -423,7 +423,7 @@ class Daemon:
             period_s=lp.period_s, overrun=lp.overrun, rt_priority=lp.rt_priority, cpu=lp.cpu,
             mlockall=lp.mlockall, overrun_fault_after=lp.overrun_fault_after,
             tpdo_wait_s=lp.tpdo_wait * lp.period_s, compute_ahead=lp.compute_ahead,
-            record=self.record_timing))
+            wake_early_s=lp.wake_early_us * 1e-6, record=self.record_timing))
         for b in self.cfg.buses:
             ep = self.endpoints[b.name] = bus_endpoint(self.buses[b.name], lp.exchange,
                                                        self.cfg.source, self._fast)

@@ -67,6 +67,7 @@ class ServoSettings:
     overrun_fault_after: int = 0     # overruns in a row before FAULT (0: never)
     tpdo_wait_s: float = 0.0         # longest wait for a late TPDO1 in a cycle (s)
     compute_ahead: bool = True       # the thread computes each tick once its TPDOs are in
+    wake_early_s: float = 0.0        # s before each deadline it wakes, then spins to it
     record: int = 0                  # per-tick SYNC-out samples kept (benchmarks)
 
 
@@ -126,6 +127,10 @@ class ServoThread:
             int(s.overrun_fault_after), round(s.tpdo_wait_s * 1e9)))
         check("srt_servo_set_ahead", lib.srt_servo_set_ahead(
             self._c, round(self.period_s * 1e9) // 2 if s.compute_ahead else 0))
+        if s.wake_early_s:
+            check("srt_rtloop_set_wake_early (wake_early < period / 2)",
+                  lib.srt_rtloop_set_wake_early(ffi.addressof(self._c, "loop"),
+                                                round(s.wake_early_s * 1e9)))
         # per-cycle samples (benchmarks): the loop's wake/start/cycle/work and the SYNC out,
         # ns, in rings of `record` entries (RtLoop.samples / ring_in_order give tick order)
         self.buffers = {name: np.zeros(int(s.record), np.int64)
@@ -297,6 +302,8 @@ class ServoThread:
 
         return {"period_s": self.period_s, "policy": self.settings.overrun,
                 "ticks": int(L.ticks), "overruns": int(L.overruns), "missed": int(L.missed),
+                "wake_early_us": round(int(L.wake_early_ns) / 1e3, 3),
+                "wake_early_late": int(L.early_late),
                 "thread": "C servo thread",
                 "wake_latency_us": r(self.latency("wake")),
                 "start_latency_us": r(self.latency("wake")),
