@@ -188,6 +188,7 @@ def config_text(pf: PlantFile, period: float = PERIOD, plant_name: str = "robot6
         (f"feedback_timeout_ticks = {to.feedback_ticks}     # a shared VM; 3 on a motion-control "
         "PC"),
         "tpdo_wait = 0.9",
+        "wake_early_us = 50              # us: wake early, spin to the deadline (see axis-sim.toml)",
         'exchange = "auto"',
         "",
         "[control]",
