@@ -325,8 +325,7 @@ static void push_frame(srt_servo *S, int32_t bus, const srt_rx_frame *f, int64_t
 /* One received frame of bus b: a TPDO to its axis, our own looped back, or the frame ring.
  * An EMCY of an axis' drive (error code != 0: not "error reset") also faults the axis in this
  * cycle; the frame ring gives its code to the Python side. */
-static void take_frame(srt_servo *S, int32_t b, const srt_rx_frame *f, int64_t stamp,
-                       uint32_t *got)
+static void take_frame(srt_servo *S, int32_t b, const srt_rx_frame *f, int64_t stamp)
 {
     srt_servo_bus *B = &S->bus[b];
     ++B->frames_in;
@@ -336,7 +335,7 @@ static void take_frame(srt_servo *S, int32_t b, const srt_rx_frame *f, int64_t s
         if (A->bus != b) continue;
         const int k = srt_canio_tpdo_index(A->io, f->id);
         if (k >= 0) {
-            srt_canio_take(A->io, (uint32_t)k, f, stamp, &got[i]);
+            srt_canio_take(A->io, (uint32_t)k, f, stamp, &S->got[i]);
             return;
         }
         if (f->id == EMCY_COB + (uint32_t)A->io->node_id && f->len == 8
@@ -364,11 +363,11 @@ static void sync_counts(srt_servo *S, int32_t b)
         if (S->axis[i].bus == b) srt_canio_sync_sent(S->axis[i].io);
 }
 
-/* Drain bus b, a batch per system call: 0, or -1 with errno on a receive error. A frame that
- * arrived before the last SYNC went out (its kernel timestamp says so; a tick computed ahead
- * reads the bus only after the SYNC) is weighed against the SYNCs before it: a late or
- * repeated answer is not taken for the answer to that SYNC. */
-static int drain_bus(srt_servo *S, int32_t b, uint32_t *got)
+/* Drain bus b into S->got, a batch per system call: 0, or -1 with errno on a receive error.
+ * A frame that arrived before the last SYNC went out (its kernel timestamp says so; a tick
+ * computed ahead reads the bus only after the SYNC) is weighed against the SYNCs before it:
+ * a late or repeated answer is not taken for the answer to that SYNC. */
+static int drain_bus(srt_servo *S, int32_t b)
 {
     srt_servo_bus *B = &S->bus[b];
     const srt_link l = {B->fd, B->transport, B->dest_len, B->dest};
@@ -382,7 +381,7 @@ static int drain_bus(srt_servo *S, int32_t b, uint32_t *got)
         for (int k = 0; k < n; ++k) {
             if (B->sync_pending && (rt[k] == 0 || rt[k] >= B->sync_rt_ns)) sync_counts(S, b);
             if (kind[k] == 2) ++B->dropped;
-            else take_frame(S, b, &f[k], stamp, got);
+            else take_frame(S, b, &f[k], stamp);
         }
         if (n < SRT_LINK_BATCH) {
             sync_counts(S, b);          /* what comes from now on came after it */
@@ -417,7 +416,7 @@ static void bus_failed(srt_servo *S, int32_t b)
 static void receive(srt_servo *S, int64_t until, int all)
 {
     for (int32_t b = 0; b < S->n_buses; ++b)
-        if (drain_bus(S, b, S->got) < 0) bus_failed(S, b);
+        if (drain_bus(S, b) < 0) bus_failed(S, b);
     struct pollfd pfd[SRT_SERVO_MAX_BUSES];
     while (waiting_for(S, all)) {
         const int64_t left = until - srt_rt_now_ns();
@@ -430,7 +429,7 @@ static void receive(srt_servo *S, int64_t until, int all)
         if (r <= 0) return;
         for (int32_t b = 0; b < S->n_buses; ++b) {
             if (pfd[b].revents & (POLLERR | POLLHUP | POLLNVAL)) return;
-            if ((pfd[b].revents & POLLIN) && drain_bus(S, b, S->got) < 0) {
+            if ((pfd[b].revents & POLLIN) && drain_bus(S, b) < 0) {
                 bus_failed(S, b);
                 return;
             }
