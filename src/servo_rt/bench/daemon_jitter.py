@@ -744,16 +744,26 @@ def _activity(dl: np.ndarray, log: ClientLog) -> dict[str, np.ndarray]:
     return {"append": app, "status": st & ~app, "quiet": ~(app | st)}
 
 
-PATHS = {"socket": True, "transport": False, "deadline": True, "sleep": True}
+@dataclass(frozen=True)
+class BenchPath:
+    """One --path: its rows' label and how its daemon differs from the configuration."""
+
+    label: str
+    socket: bool = True                 # the servo thread on the bus's socket, else the
+                                        # Python transport
+    ahead: bool | None = None           # [loop] compute_ahead (None: the configuration's)
+    wake_early_us: float | None = None  # [loop] wake_early_us (None: the configuration's)
+
+
+PATHS = {"socket": BenchPath("servo thread"),
+         "transport": BenchPath("servo thr. via transport", socket=False),
+         "deadline": BenchPath("servo thr. at deadline", ahead=False),
+         "sleep": BenchPath("servo thr. no early wake", wake_early_us=0.0)}
 """--path names: the servo thread on the bus's own socket, or through the Python transport;
-"deadline": on the socket, every tick read, computed and sent at its deadline (``[loop]
-compute_ahead = false``), the baseline of computing ahead; "sleep": on the socket, sleeping
-to each deadline (``[loop] wake_early_us = 0``), the baseline of the early wake-up."""
-AHEAD = {"socket": None, "transport": None, "deadline": False, "sleep": None}
-WAKE_EARLY = {"socket": None, "transport": None, "deadline": None, "sleep": 0.0}
+"deadline": on the socket, every tick read, computed and sent at its deadline, the baseline
+of computing ahead; "sleep": on the socket, sleeping to each deadline, the baseline of the
+early wake-up."""
 ALIASES = {"fast": "socket", "c": "socket", "python": "transport"}
-LABEL = {"socket": "servo thread", "transport": "servo thr. via transport",
-         "deadline": "servo thr. at deadline", "sleep": "servo thr. no early wake"}
 
 
 def run_session(period_s: float = 0.0005, duration_s: float = 30.0, *,
@@ -776,9 +786,9 @@ def run_session(period_s: float = 0.0005, duration_s: float = 30.0, *,
     paths = [ALIASES.get(name, name) for name in paths]
     for name in paths:
         if name not in PATHS:
-            raise InputError(f"--path: unknown {name!r} (socket, transport, deadline, sleep)")
+            raise InputError(f"--path: unknown {name!r} ({', '.join(PATHS)})")
     if not paths:
-        raise InputError("--path: give at least one of socket, transport, deadline, sleep")
+        raise InputError(f"--path: give at least one of {', '.join(PATHS)}")
     if not hog:
         raise InputError("hog: give at least one of off, on")
     say = progress or (lambda s: None)
@@ -803,9 +813,9 @@ def run_session(period_s: float = 0.0005, duration_s: float = 30.0, *,
                         runs.append((name, hog_on, *_daemon_phase(
                             work, config, period_s, duration_s, idle_s, priority, cpu,
                             plant_priority, status_hz, append_dt, switch_interval_s,
-                            control_priority, say, fast=PATHS[name], hog=hog_on,
-                            plant_config=plant_config, ahead=AHEAD[name],
-                            wake_early_us=WAKE_EARLY[name])))
+                            control_priority, say, fast=PATHS[name].socket, hog=hog_on,
+                            plant_config=plant_config, ahead=PATHS[name].ahead,
+                            wake_early_us=PATHS[name].wake_early_us)))
                 continue
             say(f"{phase}: bare C loop ({n_half} ticks)")
             bare_parts.append(run_bare(period_s, n_half, rt))
@@ -839,11 +849,11 @@ def run_session(period_s: float = 0.0005, duration_s: float = 30.0, *,
     clients: dict[str, Any] = {}
     daemons: dict[str, Any] = {}
     for name, hog_on, data, log, idle0, t0, t1 in runs:
-        label = LABEL[name] + (", GIL hog" if hog_on else "")
+        label = PATHS[name].label + (", GIL hog" if hog_on else "")
         key = name + (" + GIL hog" if hog_on else "")
         lat, cyc, ext, clients[key], daemons[key] = _daemon_rows(
             label, data, log, idle0, t0, t1, period_s, priority, duration_s)
-        if bool(data["transport"]) == PATHS[name]:
+        if bool(data["transport"]) == PATHS[name].socket:
             warnings.append(f"{label}: the daemon ran "
                             f"{'through the Python transport' if bool(data['transport']) else 'on the socket'}"
                             f" (see its log)")
@@ -854,7 +864,7 @@ def run_session(period_s: float = 0.0005, duration_s: float = 30.0, *,
     machine["cpu_dma_latency"] = "held at 0 us" if dma.warning is None else "not held"
     for p in bare_parts:
         warnings += [w for w in p.warnings if w not in warnings]
-    goal = LABEL[paths[0]] + (", GIL hog" if True in hog else "")
+    goal = PATHS[paths[0]].label + (", GIL hog" if True in hog else "")
     return DaemonBenchReport(period_s, duration_s, base_s, rows, cycles, extra, clients,
                              daemons, machine, warnings, goal_row=goal)
 

@@ -27,7 +27,7 @@ from servo_rt.inputs import (
     output_file,
 )
 
-PATHS = ("socket", "transport", "deadline", "sleep", "fast", "python")  # the last two: old names
+OLD_PATHS = ("fast", "python")   # old names of --path socket, transport
 
 
 #: estimated bytes kept per loop tick and scenario (latency, work and cycle samples, int64,
@@ -157,13 +157,13 @@ def run_daemon(args: argparse.Namespace) -> int:
     _cpu(args.cpu)
     _outputs(args)
     paths = _paths(args.path)
+    known = (*bd.PATHS, *OLD_PATHS)
     for name in paths:
-        if name not in PATHS:
-            raise InputError(f"--path: unknown exchange {name!r}{did_you_mean(name, PATHS)} "
-                             f"(one of {', '.join(PATHS[:4])})")
+        if name not in known:
+            raise InputError(f"--path: unknown exchange {name!r}{did_you_mean(name, known)} "
+                             f"(one of {', '.join(bd.PATHS)})")
     if not paths:
-        raise InputError("--path: name at least one exchange (socket, transport, deadline, "
-                         "sleep)")
+        raise InputError(f"--path: name at least one exchange ({', '.join(bd.PATHS)})")
     hogs = {"off": (False,), "on": (True,), "both": (False, True)}.get(args.gil_hog)
     if hogs is None:
         raise InputError(f"--gil-hog: {args.gil_hog!r}: one of off, on, both")
