@@ -61,10 +61,13 @@ class Rig:
             self.pair.put(TPDO1, tpdo1(sw, counts))
         self.pair.put(TPDO2, tpdo2(velocity, 0))
 
-    def prepare(self, index: int | None = None) -> list[tuple[int, bytes]]:
+    def prepare(self, index: int | None = None, deadline_s: float = PERIOD
+                ) -> list[tuple[int, bytes]]:
+        """srt_servo_prepare for a deadline ``deadline_s`` from now (it waits for the
+        answers until half a period before it)."""
         k = self.k if index is None else index
         rc = lib.srt_servo_prepare(self.servo.cdata, k,
-                                   lib.srt_rt_now_ns() + round(PERIOD * 1e9))
+                                   lib.srt_rt_now_ns() + round(deadline_s * 1e9))
         assert rc in (0, 1)
         self.prepared.append(rc)
         return self.pair.sent()
@@ -334,7 +337,7 @@ def test_an_answer_that_came_before_its_sync_went_out_is_not_taken_for_its_answe
         rig.cycle()                                  # SYNC k+1 (the tick computed ahead)
         later = threading.Timer(0.0003, rig.answer, (SW_OE, 30))   # SYNC k+1's answer
         later.start()
-        rig.prepare()                                # tick k+2
+        rig.prepare(deadline_s=0.1)                  # tick k+2 (a slow timer thread: 0.1 s)
         later.join()
         assert rig.prepared[-1] == 1
         rig.cycle()
